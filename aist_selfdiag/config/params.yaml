@@ -1,0 +1,64 @@
+# aist_selfdiag default parameters (ROS 2 params-file format).
+# Every node of the graph reads this one file; `run_all.py --params FILE` overlays a file of
+# the same shape on it. Units follow each name. No public source gives AIST-2D's inertia,
+# wheels or sensor datasheets: the values below are a documented analog, marked
+#   [paper]   taken from or implied by the reference paper,
+#   [assumed] chosen for a ~500 kg Earth-observation spacecraft of that class,
+#   [datasheet-class] typical of navigation-grade FOGs / star trackers of that class.
+/**:
+  ros__parameters:
+    # --- simulation -------------------------------------------------------------------
+    sim.seed: 1                     # master seed; every random stream derives from it
+    sim.control_rate_hz: 1.0        # [assumed] controller period 1 s; lockstep handshake rate
+    sim.dynamics_substeps: 1        # RK4 sub-steps per sensor step (0.1 s at 10 Hz)
+    sim.status_period_s: 50.0       # progress reports from dynamics, simulated seconds
+    sim.recorder_max_lag_s: 30.0    # dynamics waits when the recorder lags more than this
+    sim.lockstep_deadline_s: 30.0   # wall seconds a node may take to answer before the run fails
+
+    # --- spacecraft -------------------------------------------------------------------
+    spacecraft.mass_kg: 500.0       # [assumed] AIST-2D is about 530 kg
+    # Inertia tensor, row-major, kg m^2 [assumed, small products of inertia]
+    spacecraft.inertia: [420.0, -5.0, 3.0, -5.0, 470.0, -4.0, 3.0, -4.0, 330.0]
+    spacecraft.initial_attitude_xyzw: [0.0, 0.0, 0.0, 1.0]   # body in ECI at t = 0
+    spacecraft.initial_rate_deg_s: [0.05, -0.04, 0.03]       # [paper] small initial rates
+    spacecraft.disturbance_torque_nm: [0.0, 0.0, 0.0]        # residual constant torque, body
+    spacecraft.gravity_gradient: true
+
+    # --- orbit (circular, Keplerian) [paper: 490 km sun-synchronous] ------------------
+    orbit.altitude_m: 490000.0
+    orbit.inclination_deg: 97.3
+    orbit.raan_deg: 0.0
+    orbit.arg_latitude0_deg: 0.0
+
+    # --- reaction wheels: three, along body X, Y, Z [assumed] --------------------------
+    wheels.torque_limit_nm: 0.2     # [assumed] 0.2 N m class wheel
+    wheels.momentum_limit_nms: 12.0 # [assumed] 12 N m s class wheel
+    wheels.initial_momentum_nms: [0.0, 0.0, 0.0]
+
+    # --- fibre-optic gyros: three single-axis FOGs ------------------------------------
+    fog.rate_hz: 10.0               # [paper] output rate
+    # Nominal sensitive axes e0_i as rows (body frame): FOG i along body axis i
+    fog.nominal_axes: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    # Errors actually simulated (the truth the calibration must find). Chosen so the raw
+    # mismatch in 1 deg/s turns is about 0.006 deg/s [paper]; Z the worst channel [paper].
+    fog.scale_factor_error: [1.5e-3, -1.0e-3, 2.5e-3]          # dimensionless (1500 ppm ...)
+    # alpha_1, beta_1, alpha_2, beta_2, alpha_3, beta_3, rad (1-3 mrad) [assumed]
+    fog.misalignment_rad: [1.0e-3, -1.5e-3, 2.0e-3, 1.0e-3, -2.5e-3, 3.0e-3]
+    fog.bias_deg_h: [2.0, -3.0, 4.0]                           # [datasheet-class] 2-4 deg/h
+    fog.bias_instability_deg_h: [0.02, 0.02, 0.02]             # [datasheet-class] 1-sigma
+    fog.bias_correlation_time_s: 3600.0                        # Gauss-Markov [assumed]
+    fog.arw_deg_rt_h: [0.003, 0.003, 0.003]                    # [datasheet-class]
+
+    # --- star tracker ------------------------------------------------------------------
+    star_tracker.rate_hz: 5.0                 # [datasheet-class]
+    star_tracker.boresight_body: [0.0, 0.0, 1.0]
+    star_tracker.sigma_cross_arcsec: 5.0      # [datasheet-class] 1-sigma across boresight
+    star_tracker.sigma_about_arcsec: 30.0     # [datasheet-class] 1-sigma about boresight
+    star_tracker.max_rate_deg_s: 2.0          # no valid output above this rate
+
+    # --- attitude controller -----------------------------------------------------------
+    controller.natural_frequency_rad_s: 0.1   # [assumed] closed-loop bandwidth
+    controller.damping: 0.9
+    controller.integral_time_s: 300.0         # [paper: integral correction] time constant
+    controller.max_accel_deg_s2: 0.02         # slew acceleration limit (wheel torque bound)
+    controller.default_rate_deg_s: 1.0        # [paper] turn rate about 1 deg/s

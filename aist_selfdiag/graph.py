@@ -1,0 +1,88 @@
+"""The node graph: which node publishes and subscribes to which topic, with what type.
+
+One table serves the nodes (to wait for their peers before the run starts), the recorder
+(what to record) and the orchestrator (what to start and what to count).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+MSGS = 'aist_selfdiag_msgs/msg/'
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A recorded topic: its ROS type and the node that publishes it."""
+
+    name: str
+    msgtype: str
+    publisher: str
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic('/clock', 'rosgraph_msgs/msg/Clock', 'dynamics'),
+    Topic('/truth/attitude', 'geometry_msgs/msg/QuaternionStamped', 'dynamics'),
+    Topic('/truth/angular_velocity', 'geometry_msgs/msg/Vector3Stamped', 'dynamics'),
+    Topic('/rw/momentum', 'geometry_msgs/msg/Vector3Stamped', 'dynamics'),
+    Topic('/fog/imu', 'sensor_msgs/msg/Imu', 'fog'),
+    Topic('/star_tracker/attitude', 'geometry_msgs/msg/QuaternionStamped', 'star_tracker'),
+    Topic('/rw/torque_cmd', 'geometry_msgs/msg/Vector3Stamped', 'attitude_controller'),
+    Topic('/maneuver/phase', MSGS + 'ManeuverPhase', 'attitude_controller'),
+    Topic('/maneuver/plan', MSGS + 'ManeuverPlan', 'orchestrator'),
+)
+
+# What each simulation node subscribes to (besides /sim/command).
+SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
+    'dynamics': ('/rw/torque_cmd',),
+    'fog': ('/truth/angular_velocity',),
+    'star_tracker': ('/truth/attitude',),
+    'attitude_controller': ('/fog/imu', '/star_tracker/attitude', '/maneuver/plan'),
+}
+
+LIVE_NODES: tuple[str, ...] = ('dynamics', 'fog', 'star_tracker', 'attitude_controller')
+
+# Control topics between the orchestrator and the nodes; never recorded.
+COMMAND_TOPIC = '/sim/command'
+STATUS_TOPIC = '/sim/status'
+REPORT_TOPIC = '/sim/node_report'
+
+DATA_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+CONTROL_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=20,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+def topic(name: str) -> Topic:
+    """The table entry of a topic."""
+    for t in TOPICS:
+        if t.name == name:
+            return t
+    raise KeyError(name)
+
+
+def published_by(node: str) -> list[Topic]:
+    """Recorded topics a node publishes."""
+    return [t for t in TOPICS if t.publisher == node]
+
+
+def recorded_topics(nodes: tuple[str, ...]) -> list[Topic]:
+    """Topics published by the given set of nodes (the orchestrator always counts)."""
+    active = set(nodes) | {'orchestrator'}
+    return [t for t in TOPICS if t.publisher in active]
+
+
+def expected_subscribers(name: str, nodes: tuple[str, ...], recorder: bool = True) -> int:
+    """How many subscriptions a topic must have matched before the run starts."""
+    n = sum(1 for node in nodes if name in SUBSCRIPTIONS.get(node, ()))
+    return n + (1 if recorder else 0)

@@ -1,0 +1,132 @@
+"""dynamics: the spacecraft's rigid-body motion, the simulation clock and the lockstep.
+
+Each control period the node waits for the controller's wheel-torque command stamped with
+the period's start, integrates the period in sensor-rate steps and publishes the truth at
+the end of every step (the mean body rate over the step, which is what an integrating gyro
+sees, and the attitude), then /clock and the wheel momentum at the period's end. The first
+samples are stamped one step after t = 0, so every stream holds exactly its rate times the
+simulated duration.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
+from rosgraph_msgs.msg import Clock
+
+from aist_selfdiag import graph
+from aist_selfdiag.config import DEG, Timing, num, spacecraft_params, vec
+from aist_selfdiag.sim_node import SimNode, run_node
+from aist_selfdiag.spacecraft_dynamics import SpacecraftDynamics
+from aist_selfdiag.stamps import from_msg, to_msg
+from aist_selfdiag_msgs.msg import SimCommand, SimStatus
+
+
+class DynamicsNode(SimNode):
+    """Integrates the spacecraft and drives simulated time in lockstep with the controller."""
+
+    def __init__(self) -> None:
+        super().__init__('dynamics')
+        p = self.params
+        self.timing = Timing(p)
+        q0 = vec(p, 'spacecraft.initial_attitude_xyzw', 4)
+        self.sim = SpacecraftDynamics(
+            spacecraft_params(p), q0 / np.linalg.norm(q0),
+            vec(p, 'spacecraft.initial_rate_deg_s', 3) * DEG,
+            h0=vec(p, 'wheels.initial_momentum_nms', 3),
+            substeps=int(p.get('sim.dynamics_substeps', 1)))
+        self.t_ns = 0
+        self.t_end_ns = 0
+        self.seq = 0
+        self.started = False
+        self.pending: dict[int, np.ndarray] = {}
+        self.recorder_ns = 0
+        self.max_lag_ns = int(num(p, 'sim.recorder_max_lag_s') * 1e9)
+        self.status_every = max(1, int(round(num(p, 'sim.status_period_s') * 1e9
+                                             / self.timing.control_ns)))
+        self.periods = 0
+        self.pub_clock = self.publisher('/clock', Clock)
+        self.pub_att = self.publisher('/truth/attitude', QuaternionStamped)
+        self.pub_rate = self.publisher('/truth/angular_velocity', Vector3Stamped)
+        self.pub_h = self.publisher('/rw/momentum', Vector3Stamped)
+        self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque)
+        self.status_pub = self.create_publisher(SimStatus, graph.STATUS_TOPIC,
+                                                graph.CONTROL_QOS)
+        self.create_subscription(SimStatus, graph.STATUS_TOPIC, self.on_status,
+                                 graph.CONTROL_QOS)
+        self._att = QuaternionStamped()
+        self._att.header.frame_id = 'eci'
+        self._rate = Vector3Stamped()
+        self._rate.header.frame_id = 'body'
+
+    # --- commands ---------------------------------------------------------------------
+    def on_command(self, cmd: SimCommand) -> None:
+        if cmd.command != 'run_until':
+            return
+        self.seq = cmd.seq
+        self.t_end_ns = int(round(cmd.t_end * 1e9))
+        self.started = True
+        self.advance()
+
+    def on_status(self, msg: SimStatus) -> None:
+        if msg.node == 'recorder':
+            self.recorder_ns = int(round(msg.sim_time * 1e9))
+            self.advance()
+
+    def on_torque(self, msg: Vector3Stamped) -> None:
+        v = msg.vector
+        self.pending[from_msg(msg.header.stamp)] = np.array((v.x, v.y, v.z))
+        self.advance()
+
+    # --- stepping ---------------------------------------------------------------------
+    def advance(self) -> None:
+        """Integrate every control period whose command has arrived, up to t_end."""
+        while (self.started and self.t_ns < self.t_end_ns and self.t_ns in self.pending
+               and self.recorder_ns >= self.t_ns - self.max_lag_ns):
+            torque = self.pending.pop(self.t_ns)
+            dt = self.timing.dt
+            for _ in range(self.timing.steps_per_control):
+                mean_rate = self.sim.step(dt, torque)
+                self.t_ns += self.timing.step_ns
+                self.publish_truth(mean_rate)
+            self.publish_period_end()
+            self.periods += 1
+            if self.t_ns >= self.t_end_ns:
+                self.send_status('reached')
+            elif self.periods % self.status_every == 0:
+                self.send_status('running')
+
+    def publish_truth(self, mean_rate: np.ndarray) -> None:
+        stamp = to_msg(self.t_ns)
+        r = self._rate
+        r.header.stamp = stamp
+        r.vector.x, r.vector.y, r.vector.z = (float(x) for x in mean_rate)
+        self.pub_rate(r)
+        a = self._att
+        a.header.stamp = stamp
+        q = self.sim.q
+        a.quaternion.x, a.quaternion.y, a.quaternion.z, a.quaternion.w = (float(x) for x in q)
+        self.pub_att(a)
+
+    def publish_period_end(self) -> None:
+        stamp = to_msg(self.t_ns)
+        self.pub_clock(Clock(clock=stamp))
+        h = Vector3Stamped()
+        h.header.stamp = stamp
+        h.header.frame_id = 'body'
+        hb = self.sim.params.wheel_axes @ self.sim.h
+        h.vector.x, h.vector.y, h.vector.z = (float(x) for x in hb)
+        self.pub_h(h)
+
+    def send_status(self, state: str) -> None:
+        self.status_pub.publish(SimStatus(node='dynamics', seq=self.seq,
+                                          sim_time=self.t_ns * 1e-9, state=state,
+                                          steps=self.periods))
+
+
+def main() -> None:
+    run_node(DynamicsNode)
+
+
+if __name__ == '__main__':
+    main()

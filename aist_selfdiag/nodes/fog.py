@@ -1,0 +1,55 @@
+"""fog: three single-axis fibre-optic gyros reading the spacecraft's mean body rate.
+
+For each truth sample (the mean body rate over the last sample interval) it publishes one
+sensor_msgs/Imu whose angular_velocity.x/y/z are the readings of FOG 1, 2, 3 along their
+own sensitive axes (frame_id "fog"); orientation and linear acceleration are unreported.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import Vector3Stamped
+from sensor_msgs.msg import Imu
+
+from aist_selfdiag.config import Timing, fog_params, seed_sequence
+from aist_selfdiag.fog_model import FogModel
+from aist_selfdiag.sim_node import SimNode, run_node
+
+FOG_STREAM = 1
+
+
+class FogNode(SimNode):
+    """Wires the FOG model between /truth/angular_velocity and /fog/imu."""
+
+    def __init__(self) -> None:
+        super().__init__('fog')
+        params = fog_params(self.params)
+        self.dt = Timing(self.params).dt
+        self.model = FogModel(params, np.random.default_rng(seed_sequence(self.params,
+                                                                          FOG_STREAM)))
+        self.pub = self.publisher('/fog/imu', Imu)
+        self.subscribe('/truth/angular_velocity', Vector3Stamped, self.on_rate)
+        self.msg = Imu()
+        self.msg.header.frame_id = 'fog'
+        self.msg.orientation_covariance[0] = -1.0
+        self.msg.linear_acceleration_covariance[0] = -1.0
+        var = (params.arw_rad_rt_s ** 2 / self.dt).tolist()
+        self.msg.angular_velocity_covariance = [var[0], 0.0, 0.0, 0.0, var[1], 0.0,
+                                                0.0, 0.0, var[2]]
+
+    def on_rate(self, truth: Vector3Stamped) -> None:
+        v = truth.vector
+        reading = self.model.sample(np.array((v.x, v.y, v.z)), self.dt)
+        m = self.msg
+        m.header.stamp = truth.header.stamp
+        av = m.angular_velocity
+        av.x, av.y, av.z = (float(x) for x in reading)
+        self.pub(m)
+
+
+def main() -> None:
+    run_node(FogNode)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,95 @@
+"""recorder: every graph topic, as raw CDR, into a rosbag2 bag (MCAP storage, version 9).
+
+Messages are written as they arrive, undeserialised, with the log time set to their own
+stamp (simulation time). It reports how far it has got on /sim/status after each /clock
+message so that the dynamics can wait for it, and its per-topic counts on request.
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from aist_selfdiag import graph
+from aist_selfdiag.bag_types import typestore
+from aist_selfdiag.sim_node import SimNode, run_node
+from aist_selfdiag_msgs.msg import SimStatus
+
+STAMP = struct.Struct('<iI')
+
+
+_INFINITE = QosTime(sec=9223372036, nsec=854775807)
+BAG_QOS = [Qos(history=QosHistory.KEEP_LAST, depth=graph.DATA_QOS.depth,
+               reliability=QosReliability.RELIABLE, durability=QosDurability.VOLATILE,
+               deadline=_INFINITE, lifespan=_INFINITE, liveliness=QosLiveliness.AUTOMATIC,
+               liveliness_lease_duration=_INFINITE, avoid_ros_namespace_conventions=False)]
+
+
+class RecorderNode(SimNode):
+    """Raw subscriptions on every recorded topic, written straight into the bag."""
+
+    def __init__(self) -> None:
+        super().__init__('recorder')
+        self.bag_path = Path(self.params['recorder.bag_path'])
+        self.writer = Writer(self.bag_path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        store = typestore()
+        self.status_pub = self.create_publisher(SimStatus, graph.STATUS_TOPIC,
+                                                graph.CONTROL_QOS)
+        self.written = 0
+        for t in graph.recorded_topics(self.graph_nodes):
+            conn = self.writer.add_connection(t.name, t.msgtype, typestore=store,
+                                              offered_qos_profiles=BAG_QOS)
+            msg_class = _import(t.msgtype)
+            self.counts[t.name] = 0
+            self.subscribe(t.name, msg_class, self._writer_for(t.name, conn), raw=True)
+
+    def expected_publishers(self, name: str) -> int:
+        return 1
+
+    def _writer_for(self, name: str, conn):
+        write = self.writer.write
+        counts = self.counts
+        is_clock = name == '/clock'
+
+        def on_raw(data: bytes) -> None:
+            sec, nsec = STAMP.unpack_from(data, 4)
+            t_ns = sec * 1_000_000_000 + nsec
+            write(conn, t_ns, data)
+            counts[name] += 1
+            self.written += 1
+            if is_clock:
+                self.status_pub.publish(SimStatus(node='recorder', sim_time=t_ns * 1e-9,
+                                                  state='running', steps=self.written))
+
+        return on_raw
+
+    def _matched(self) -> bool:
+        return all(sub.get_publisher_count() >= 1 for sub in self._subs.values())
+
+    def on_shutdown(self) -> None:
+        self.writer.close()
+
+
+def _import(msgtype: str):
+    pkg, _, name = msgtype.split('/')
+    module = __import__(f'{pkg}.msg', fromlist=[name])
+    return getattr(module, name)
+
+
+def main() -> None:
+    run_node(RecorderNode)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,63 @@
+"""star_tracker: body attitude with small-rotation noise at the star tracker's rate.
+
+It samples /truth/attitude on its own grid (a whole multiple of the truth step). A sample
+with no valid solution (body rate above the tracker's limit) is still published, with the
+quaternion set to all zeros, so downstream nodes know the sample exists and is invalid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import QuaternionStamped
+from scipy.spatial.transform import Rotation
+
+from aist_selfdiag.config import Timing, seed_sequence, star_tracker_params
+from aist_selfdiag.sim_node import SimNode, run_node
+from aist_selfdiag.stamps import from_msg
+from aist_selfdiag.star_tracker_model import StarTrackerModel
+
+STAR_TRACKER_STREAM = 2
+
+
+class StarTrackerNode(SimNode):
+    """Wires the star-tracker model between /truth/attitude and /star_tracker/attitude."""
+
+    def __init__(self) -> None:
+        super().__init__('star_tracker')
+        self.timing = Timing(self.params)
+        rng = np.random.default_rng(seed_sequence(self.params, STAR_TRACKER_STREAM))
+        self.model = StarTrackerModel(star_tracker_params(self.params), rng)
+        self.pub = self.publisher('/star_tracker/attitude', QuaternionStamped)
+        self.subscribe('/truth/attitude', QuaternionStamped, self.on_attitude)
+        self.prev: np.ndarray | None = None
+        self.msg = QuaternionStamped()
+        self.msg.header.frame_id = 'eci'
+
+    def on_attitude(self, truth: QuaternionStamped) -> None:
+        q = truth.quaternion
+        q_true = np.array((q.x, q.y, q.z, q.w))
+        prev, self.prev = self.prev, q_true
+        if from_msg(truth.header.stamp) % self.timing.st_ns:
+            return
+        if prev is None:
+            omega = np.zeros(3)
+        else:
+            omega = (Rotation.from_quat(prev).inv() * Rotation.from_quat(q_true)).as_rotvec()
+            omega /= self.timing.dt
+        meas = self.model.measure(q_true, omega)
+        m = self.msg
+        m.header.stamp = truth.header.stamp
+        mq = m.quaternion
+        if meas is None:
+            mq.x = mq.y = mq.z = mq.w = 0.0
+        else:
+            mq.x, mq.y, mq.z, mq.w = (float(x) for x in meas)
+        self.pub(m)
+
+
+def main() -> None:
+    run_node(StarTrackerNode)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,100 @@
+"""Child processes of a run: a private DDS domain, node start-up, and ending them by PID."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+LOCK_DIR = Path(tempfile.gettempdir()) / 'aist_selfdiag-domains'
+DOMAIN_IDS = range(1, 101)  # Fast DDS on Linux: 0..101 (port arithmetic); 0 left alone
+
+
+class DomainLease:
+    """An exclusive ROS_DOMAIN_ID for one run, held by an flock'ed file while it lives."""
+
+    def __init__(self, requested: int | None = None):
+        LOCK_DIR.mkdir(parents=True, exist_ok=True)
+        order = [requested] if requested is not None else \
+            [DOMAIN_IDS[(os.getpid() + i) % len(DOMAIN_IDS)] for i in range(len(DOMAIN_IDS))]
+        for dom in order:
+            f = open(LOCK_DIR / f'{dom}.lock', 'w')  # noqa: SIM115 - held for the lease
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.close()
+                continue
+            self.domain_id = dom
+            self._file = f
+            return
+        raise RuntimeError('no free ROS_DOMAIN_ID (all 1..100 are in use by other runs)')
+
+    def env(self) -> dict[str, str]:
+        """Environment for every process of the run."""
+        env = dict(os.environ)
+        env['ROS_DOMAIN_ID'] = str(self.domain_id)
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+        env['PYTHONUNBUFFERED'] = '1'
+        return env
+
+    def release(self) -> None:
+        self._file.close()
+
+
+class NodeProcess:
+    """One node of the graph in its own Python process."""
+
+    def __init__(self, name: str, params_file: Path, log_dir: Path, env: dict[str, str]):
+        self.name = name
+        self.log_path = log_dir / f'{name}.log'
+        self._log = open(self.log_path, 'w')  # noqa: SIM115 - lives as long as the child
+        cmd = [sys.executable, '-m', f'aist_selfdiag.nodes.{name}', '--ros-args',
+               '--params-file', str(params_file), '-r', f'__node:={name}']
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=env)
+        self.pid = self.proc.pid
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def last_error(self) -> str:
+        """The last non-empty line of the node's log, for one-line failure messages."""
+        try:
+            lines = [ln.strip() for ln in self.log_path.read_text().splitlines() if ln.strip()]
+        except OSError:
+            return ''
+        return lines[-1] if lines else ''
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL to this PID only, until it has exited."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0),
+                          (signal.SIGKILL, 3.0)):
+            if self.proc.poll() is not None:
+                break
+            try:
+                self.proc.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.proc.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        self._log.close()
+        return self.proc.poll()
+
+
+def wait_all(procs: list[NodeProcess], timeout: float) -> None:
+    """Wait for every process to exit on its own, up to timeout seconds in total."""
+    deadline = time.monotonic() + timeout
+    for p in procs:
+        remaining = max(0.0, deadline - time.monotonic())
+        try:
+            p.proc.wait(remaining)
+        except subprocess.TimeoutExpired:
+            pass

@@ -1,0 +1,145 @@
+"""Common shell of the simulation nodes: parameters, counted publishers, readiness, commands.
+
+A node is ready when every publisher and subscription it has on the graph's topics is
+matched with the peers the graph table expects; it then says so on /sim/node_report. On a
+"report" command it publishes how many messages it sent per topic, so the orchestrator
+can check that the bag holds all of them.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any, Callable
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from aist_selfdiag import graph
+from aist_selfdiag.config import ConfigError
+from aist_selfdiag_msgs.msg import NodeReport, SimCommand
+
+
+class SimNode(Node):
+    """Base of every node in the graph; subclasses create topics, then call ``start()``."""
+
+    def __init__(self, name: str):
+        super().__init__(
+            name,
+            automatically_declare_parameters_from_overrides=True,
+            allow_undeclared_parameters=True,
+        )
+        if not self.get_parameter('use_sim_time').value:
+            self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
+        self.params: dict[str, Any] = {
+            k: p.value for k, p in self.get_parameters_by_prefix('').items()
+        }
+        nodes = self.params.get('graph.nodes') or list(graph.LIVE_NODES)
+        self.graph_nodes: tuple[str, ...] = tuple(nodes)
+        self.counts: dict[str, int] = {}
+        self._pubs: dict[str, Any] = {}
+        self._subs: dict[str, Any] = {}
+        self._last_seq = 0
+        self.finished = False
+        self._ready_sent = False
+        self._report_pub = self.create_publisher(NodeReport, graph.REPORT_TOPIC,
+                                                 graph.CONTROL_QOS)
+        self.create_subscription(SimCommand, graph.COMMAND_TOPIC, self._on_command,
+                                 graph.CONTROL_QOS)
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._ready_timer = self.create_timer(0.05, self._check_ready, clock=wall)
+
+    # --- topics -----------------------------------------------------------------------
+    def publisher(self, name: str, msg_class: type) -> Callable[[Any], None]:
+        """A publish function for a graph topic that counts what it sends."""
+        pub = self.create_publisher(msg_class, name, graph.DATA_QOS)
+        self._pubs[name] = pub
+        self.counts[name] = 0
+        publish = pub.publish
+
+        def send(msg: Any) -> None:
+            publish(msg)
+            self.counts[name] += 1
+
+        return send
+
+    def subscribe(self, name: str, msg_class: type, callback: Callable[[Any], None],
+                  raw: bool = False) -> None:
+        """Subscribe to a graph topic with the graph's QoS."""
+        self._subs[name] = self.create_subscription(msg_class, name, callback,
+                                                    graph.DATA_QOS, raw=raw)
+
+    # --- readiness and reports ---------------------------------------------------------
+    def expected_publishers(self, name: str) -> int:
+        """Publishers a subscription must see before the run starts."""
+        return 1
+
+    def _matched(self) -> bool:
+        for name, pub in self._pubs.items():
+            if pub.get_subscription_count() < graph.expected_subscribers(name, self.graph_nodes):
+                return False
+        return all(sub.get_publisher_count() >= self.expected_publishers(name)
+                   for name, sub in self._subs.items())
+
+    def _check_ready(self) -> None:
+        if self._ready_sent or not self._matched():
+            return
+        self._ready_sent = True
+        self._ready_timer.cancel()
+        self._report('ready')
+
+    def _report(self, state: str) -> None:
+        msg = NodeReport(node=self.get_name(), state=state)
+        msg.topics = list(self.counts)
+        msg.counts = [self.counts[t] for t in msg.topics]
+        self._report_pub.publish(msg)
+
+    def _on_command(self, cmd: SimCommand) -> None:
+        if cmd.seq <= self._last_seq:
+            return
+        self._last_seq = cmd.seq
+        if cmd.command == 'report':
+            self.on_report()
+            self._report('report')
+        elif cmd.command == 'shutdown':
+            self.finished = True
+        else:
+            self.on_command(cmd)
+
+    def on_command(self, cmd: SimCommand) -> None:
+        """Commands other than report/shutdown; subclasses override."""
+
+    def on_report(self) -> None:
+        """Called before the counts are reported (e.g. to flush)."""
+
+    def on_shutdown(self) -> None:
+        """Called once after spinning ends (close files)."""
+
+
+def run_node(factory: Callable[[], SimNode]) -> None:
+    """Entry point of a node process: spin until shutdown; one-line errors, no traceback."""
+    rclpy.init(args=sys.argv)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not node.finished:
+            executor.spin_once(timeout_sec=0.5)
+    except KeyboardInterrupt:
+        code = 130
+    except ConfigError as exc:
+        print(f'{sys.argv[0]}: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            try:
+                node.on_shutdown()
+            finally:
+                node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    sys.exit(code)

@@ -1,0 +1,38 @@
+"""Shared fixtures: real runs of the graph (separate node processes over DDS)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+RUN_ALL = ROOT / 'scripts' / 'run_all.py'
+
+
+def run_all(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
+    """scripts/run_all.py in a subprocess with the test's Python; output captured."""
+    return subprocess.run([sys.executable, str(RUN_ALL), '--no-progress', *args],
+                          capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+class RunResult:
+    """A finished run: its process result, output directory and report."""
+
+    def __init__(self, proc: subprocess.CompletedProcess, out: Path):
+        self.proc = proc
+        self.out = out
+        self.bag = out / 'bag'
+        report = out / 'report.json'
+        self.report = json.loads(report.read_text()) if report.exists() else None
+
+
+@pytest.fixture(scope='session')
+def quick_seed7(tmp_path_factory) -> RunResult:
+    """The quick scenario, seed 7, run once for the whole session."""
+    out = tmp_path_factory.mktemp('quick7') / 'run'
+    proc = run_all('--scenario', 'quick', '--seed', '7', '--out', str(out))
+    return RunResult(proc, out)
