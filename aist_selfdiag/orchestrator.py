@@ -26,7 +26,6 @@ from aist_selfdiag.config import (
     fog_params,
     load_params,
     num,
-    truth_summary,
     write_params_file,
 )
 from aist_selfdiag.processes import DomainLease, NodeProcess, wait_all
@@ -183,25 +182,25 @@ class Run:
         return self.seq
 
     def send_plan(self, index: int) -> None:
-        from geometry_msgs.msg import Vector3
-
-        from aist_selfdiag.stamps import to_msg
-        from aist_selfdiag_msgs.msg import ManeuverPlan, Slew
+        from aist_selfdiag import wire
 
         ph = self.scenario.phases[index]
         nominal = fog_params(self.params).nominal_axes
-        plan = ManeuverPlan(phase=ph.name, phase_index=index, t_start=ph.start_s,
-                            t_end=ph.end_s, start_delay_s=ph.start_delay_s)
-        plan.header.stamp = to_msg(int(round(ph.start_s * 1e9)))
-        plan.header.frame_id = 'body'
         axes_used = []
+        slews = []
         for s in ph.slews:
             ax = resolve_axis(s, self.worst_channel, ph.fallback_axis, nominal)
             axes_used.append(list(ax))
-            plan.slews.append(Slew(kind=s.kind, axis=Vector3(x=ax[0], y=ax[1], z=ax[2]),
-                                   angle_rad=s.angle_deg * DEG, rate_rad_s=s.rate_deg_s * DEG,
-                                   dwell_s=s.dwell_s))
-        self.plan_pub.publish(plan)
+            slews.append(wire.make('aist_selfdiag_msgs/msg/Slew', kind=s.kind,
+                                   axis=wire.vector3(ax), angle_rad=s.angle_deg * DEG,
+                                   rate_rad_s=s.rate_deg_s * DEG, dwell_s=s.dwell_s))
+        plan = wire.make(
+            'aist_selfdiag_msgs/msg/ManeuverPlan',
+            header=wire.Header(stamp=wire.stamp(int(round(ph.start_s * 1e9))),
+                               frame_id='body'),
+            phase=ph.name, phase_index=index, t_start=ph.start_s, t_end=ph.end_s,
+            start_delay_s=ph.start_delay_s, slews=slews)
+        self.plan_pub.publish(wire.to_bytes(plan))
         self.plans_sent += 1
         self.phase_log.append({'name': ph.name, 'start_s': ph.start_s, 'end_s': ph.end_s,
                                'slew_axes_body': axes_used})

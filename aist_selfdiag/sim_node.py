@@ -17,7 +17,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from aist_selfdiag import graph
+from aist_selfdiag import graph, wire
 from aist_selfdiag.config import ConfigError
 from aist_selfdiag_msgs.msg import NodeReport, SimCommand
 
@@ -52,16 +52,22 @@ class SimNode(Node):
         self._ready_timer = self.create_timer(0.05, self._check_ready, clock=wall)
 
     # --- topics -----------------------------------------------------------------------
-    def publisher(self, name: str, msg_class: type) -> Callable[[Any], None]:
-        """A publish function for a graph topic that counts what it sends."""
-        pub = self.create_publisher(msg_class, name, graph.DATA_QOS)
+    def publisher(self, name: str) -> Callable[[Any], None]:
+        """A publish function for a graph topic that counts what it sends.
+
+        It takes a rosbags message (see ``wire``) and publishes its canonical CDR bytes.
+        """
+        pub = self.create_publisher(ros_class(graph.topic(name).msgtype), name,
+                                    graph.DATA_QOS)
         self._pubs[name] = pub
         self.counts[name] = 0
         publish = pub.publish
+        serialize = wire.serialize
+        counts = self.counts
 
         def send(msg: Any) -> None:
-            publish(msg)
-            self.counts[name] += 1
+            publish(bytes(serialize(msg, msg.__msgtype__)))
+            counts[name] += 1
 
         return send
 
@@ -116,6 +122,12 @@ class SimNode(Node):
 
     def on_shutdown(self) -> None:
         """Called once after spinning ends (close files)."""
+
+
+def ros_class(msgtype: str) -> type:
+    """The rclpy message class of 'pkg/msg/Name'."""
+    pkg, _, name = msgtype.split('/')
+    return getattr(__import__(f'{pkg}.msg', fromlist=[name]), name)
 
 
 def run_node(factory: Callable[[], SimNode]) -> None:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from conftest import run_all
 from rosbags.highlevel import AnyReader
 
 from aist_selfdiag.bag_types import typestore
-from conftest import run_all
 
 
 def bag_messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:

@@ -11,15 +11,16 @@ exists, it commands zero torque.
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import QuaternionStamped, Vector3, Vector3Stamped
+from geometry_msgs.msg import QuaternionStamped
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 
+from aist_selfdiag import wire
 from aist_selfdiag.attitude_control import AttitudeController, ManeuverSequencer
 from aist_selfdiag.config import Timing, controller_params, num, vec
 from aist_selfdiag.sim_node import SimNode, run_node
-from aist_selfdiag.stamps import from_msg, to_msg
-from aist_selfdiag_msgs.msg import ManeuverPhase, ManeuverPlan
+from aist_selfdiag.stamps import from_msg
+from aist_selfdiag_msgs.msg import ManeuverPlan
 
 
 class AttitudeControllerNode(SimNode):
@@ -45,8 +46,8 @@ class AttitudeControllerNode(SimNode):
         self.active_phase = -1
         self.q_hold = self.q_initial
         self.last_segment: tuple[int, int] | None = None
-        self.pub_cmd = self.publisher('/rw/torque_cmd', Vector3Stamped)
-        self.pub_phase = self.publisher('/maneuver/phase', ManeuverPhase)
+        self.pub_cmd = self.publisher('/rw/torque_cmd')
+        self.pub_phase = self.publisher('/maneuver/phase')
         self.subscribe('/fog/imu', Imu, self.on_fog)
         self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star_tracker)
         self.subscribe('/maneuver/plan', ManeuverPlan, self.on_plan)
@@ -129,10 +130,8 @@ class AttitudeControllerNode(SimNode):
             * (self.timing.control_ns * 1e-9)
         keep = self.st_valid[0] if self.st_valid is not None else t_c
         self.fog = {t: w for t, w in self.fog.items() if t > min(keep, t_c)}
-        msg = Vector3Stamped()
-        msg.header.stamp = to_msg(t_c)
-        msg.header.frame_id = 'body'
-        msg.vector.x, msg.vector.y, msg.vector.z = (float(x) for x in tau)
+        msg = wire.make('geometry_msgs/msg/Vector3Stamped', vector=wire.vector3(tau))
+        msg.header = wire.Header(stamp=wire.stamp(t_c), frame_id='body')
         self.pub_cmd(msg)
 
     def announce_segment(self, plan: ManeuverPlan, t_s: float) -> None:
@@ -141,12 +140,13 @@ class AttitudeControllerNode(SimNode):
         if key == self.last_segment:
             return
         self.last_segment = key
-        msg = ManeuverPhase(phase=plan.phase, phase_index=plan.phase_index, segment=kind,
-                            segment_index=index, t_end=float(min(t1, plan.t_end)),
-                            angle_rad=float(angle), rate_rad_s=float(rate))
-        msg.header.stamp = to_msg(int(round(max(t0, plan.t_start) * 1e9)))
-        msg.header.frame_id = 'body'
-        msg.axis_body = Vector3(x=float(axis[0]), y=float(axis[1]), z=float(axis[2]))
+        start_ns = int(round(max(t0, plan.t_start) * 1e9))
+        msg = wire.make(
+            'aist_selfdiag_msgs/msg/ManeuverPhase',
+            header=wire.Header(stamp=wire.stamp(start_ns), frame_id='body'),
+            phase=plan.phase, phase_index=plan.phase_index, segment=kind,
+            segment_index=index, t_end=float(min(t1, plan.t_end)),
+            axis_body=wire.vector3(axis), angle_rad=float(angle), rate_rad_s=float(rate))
         self.pub_phase(msg)
 
 

@@ -11,14 +11,13 @@ simulated duration.
 from __future__ import annotations
 
 import numpy as np
-from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
-from rosgraph_msgs.msg import Clock
+from geometry_msgs.msg import Vector3Stamped
 
-from aist_selfdiag import graph
+from aist_selfdiag import graph, wire
 from aist_selfdiag.config import DEG, Timing, num, spacecraft_params, vec
 from aist_selfdiag.sim_node import SimNode, run_node
 from aist_selfdiag.spacecraft_dynamics import SpacecraftDynamics
-from aist_selfdiag.stamps import from_msg, to_msg
+from aist_selfdiag.stamps import from_msg
 from aist_selfdiag_msgs.msg import SimCommand, SimStatus
 
 
@@ -45,19 +44,22 @@ class DynamicsNode(SimNode):
         self.status_every = max(1, int(round(num(p, 'sim.status_period_s') * 1e9
                                              / self.timing.control_ns)))
         self.periods = 0
-        self.pub_clock = self.publisher('/clock', Clock)
-        self.pub_att = self.publisher('/truth/attitude', QuaternionStamped)
-        self.pub_rate = self.publisher('/truth/angular_velocity', Vector3Stamped)
-        self.pub_h = self.publisher('/rw/momentum', Vector3Stamped)
+        self.pub_clock = self.publisher('/clock')
+        self.pub_att = self.publisher('/truth/attitude')
+        self.pub_rate = self.publisher('/truth/angular_velocity')
+        self.pub_h = self.publisher('/rw/momentum')
         self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque)
         self.status_pub = self.create_publisher(SimStatus, graph.STATUS_TOPIC,
                                                 graph.CONTROL_QOS)
         self.create_subscription(SimStatus, graph.STATUS_TOPIC, self.on_status,
                                  graph.CONTROL_QOS)
-        self._att = QuaternionStamped()
+        self._att = wire.make('geometry_msgs/msg/QuaternionStamped')
         self._att.header.frame_id = 'eci'
-        self._rate = Vector3Stamped()
+        self._rate = wire.make('geometry_msgs/msg/Vector3Stamped')
         self._rate.header.frame_id = 'body'
+        self._h = wire.make('geometry_msgs/msg/Vector3Stamped')
+        self._h.header.frame_id = 'body'
+        self._clock = wire.make('rosgraph_msgs/msg/Clock')
 
     # --- commands ---------------------------------------------------------------------
     def on_command(self, cmd: SimCommand) -> None:
@@ -97,26 +99,21 @@ class DynamicsNode(SimNode):
                 self.send_status('running')
 
     def publish_truth(self, mean_rate: np.ndarray) -> None:
-        stamp = to_msg(self.t_ns)
-        r = self._rate
-        r.header.stamp = stamp
-        r.vector.x, r.vector.y, r.vector.z = (float(x) for x in mean_rate)
-        self.pub_rate(r)
-        a = self._att
-        a.header.stamp = stamp
-        q = self.sim.q
-        a.quaternion.x, a.quaternion.y, a.quaternion.z, a.quaternion.w = (float(x) for x in q)
-        self.pub_att(a)
+        stamp = wire.stamp(self.t_ns)
+        self._rate.header.stamp = stamp
+        self._rate.vector = wire.vector3(mean_rate)
+        self.pub_rate(self._rate)
+        self._att.header.stamp = stamp
+        self._att.quaternion = wire.quaternion(self.sim.q)
+        self.pub_att(self._att)
 
     def publish_period_end(self) -> None:
-        stamp = to_msg(self.t_ns)
-        self.pub_clock(Clock(clock=stamp))
-        h = Vector3Stamped()
-        h.header.stamp = stamp
-        h.header.frame_id = 'body'
-        hb = self.sim.params.wheel_axes @ self.sim.h
-        h.vector.x, h.vector.y, h.vector.z = (float(x) for x in hb)
-        self.pub_h(h)
+        stamp = wire.stamp(self.t_ns)
+        self._clock.clock = stamp
+        self.pub_clock(self._clock)
+        self._h.header.stamp = stamp
+        self._h.vector = wire.vector3(self.sim.params.wheel_axes @ self.sim.h)
+        self.pub_h(self._h)
 
     def send_status(self, state: str) -> None:
         self.status_pub.publish(SimStatus(node='dynamics', seq=self.seq,

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
-from sensor_msgs.msg import Imu
 
+from aist_selfdiag import wire
 from aist_selfdiag.config import Timing, fog_params, seed_sequence
 from aist_selfdiag.fog_model import FogModel
 from aist_selfdiag.sim_node import SimNode, run_node
+from aist_selfdiag.stamps import from_msg
 
 FOG_STREAM = 1
 
@@ -27,24 +28,21 @@ class FogNode(SimNode):
         self.dt = Timing(self.params).dt
         self.model = FogModel(params, np.random.default_rng(seed_sequence(self.params,
                                                                           FOG_STREAM)))
-        self.pub = self.publisher('/fog/imu', Imu)
+        self.pub = self.publisher('/fog/imu')
         self.subscribe('/truth/angular_velocity', Vector3Stamped, self.on_rate)
-        self.msg = Imu()
+        self.msg = wire.make('sensor_msgs/msg/Imu')
         self.msg.header.frame_id = 'fog'
         self.msg.orientation_covariance[0] = -1.0
         self.msg.linear_acceleration_covariance[0] = -1.0
-        var = (params.arw_rad_rt_s ** 2 / self.dt).tolist()
-        self.msg.angular_velocity_covariance = [var[0], 0.0, 0.0, 0.0, var[1], 0.0,
-                                                0.0, 0.0, var[2]]
+        self.msg.angular_velocity_covariance = np.diag(params.arw_rad_rt_s ** 2
+                                                       / self.dt).reshape(-1)
 
     def on_rate(self, truth: Vector3Stamped) -> None:
         v = truth.vector
         reading = self.model.sample(np.array((v.x, v.y, v.z)), self.dt)
-        m = self.msg
-        m.header.stamp = truth.header.stamp
-        av = m.angular_velocity
-        av.x, av.y, av.z = (float(x) for x in reading)
-        self.pub(m)
+        self.msg.header.stamp = wire.stamp(from_msg(truth.header.stamp))
+        self.msg.angular_velocity = wire.vector3(reading)
+        self.pub(self.msg)
 
 
 def main() -> None:

@@ -22,7 +22,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from aist_selfdiag import graph
 from aist_selfdiag.bag_types import typestore
-from aist_selfdiag.sim_node import SimNode, run_node
+from aist_selfdiag.sim_node import SimNode, ros_class, run_node
 from aist_selfdiag_msgs.msg import SimStatus
 
 STAMP = struct.Struct('<iI')
@@ -50,9 +50,9 @@ class RecorderNode(SimNode):
         for t in graph.recorded_topics(self.graph_nodes):
             conn = self.writer.add_connection(t.name, t.msgtype, typestore=store,
                                               offered_qos_profiles=BAG_QOS)
-            msg_class = _import(t.msgtype)
             self.counts[t.name] = 0
-            self.subscribe(t.name, msg_class, self._writer_for(t.name, conn), raw=True)
+            self.subscribe(t.name, ros_class(t.msgtype), self._writer_for(t.name, conn),
+                           raw=True)
 
     def expected_publishers(self, name: str) -> int:
         return 1
@@ -79,12 +79,6 @@ class RecorderNode(SimNode):
 
     def on_shutdown(self) -> None:
         self.writer.close()
-
-
-def _import(msgtype: str):
-    pkg, _, name = msgtype.split('/')
-    module = __import__(f'{pkg}.msg', fromlist=[name])
-    return getattr(module, name)
 
 
 def main() -> None:

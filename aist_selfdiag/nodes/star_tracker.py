@@ -11,12 +11,14 @@ import numpy as np
 from geometry_msgs.msg import QuaternionStamped
 from scipy.spatial.transform import Rotation
 
+from aist_selfdiag import wire
 from aist_selfdiag.config import Timing, seed_sequence, star_tracker_params
 from aist_selfdiag.sim_node import SimNode, run_node
 from aist_selfdiag.stamps import from_msg
 from aist_selfdiag.star_tracker_model import StarTrackerModel
 
 STAR_TRACKER_STREAM = 2
+NO_SOLUTION = (0.0, 0.0, 0.0, 0.0)
 
 
 class StarTrackerNode(SimNode):
@@ -27,10 +29,10 @@ class StarTrackerNode(SimNode):
         self.timing = Timing(self.params)
         rng = np.random.default_rng(seed_sequence(self.params, STAR_TRACKER_STREAM))
         self.model = StarTrackerModel(star_tracker_params(self.params), rng)
-        self.pub = self.publisher('/star_tracker/attitude', QuaternionStamped)
+        self.pub = self.publisher('/star_tracker/attitude')
         self.subscribe('/truth/attitude', QuaternionStamped, self.on_attitude)
         self.prev: np.ndarray | None = None
-        self.msg = QuaternionStamped()
+        self.msg = wire.make('geometry_msgs/msg/QuaternionStamped')
         self.msg.header.frame_id = 'eci'
 
     def on_attitude(self, truth: QuaternionStamped) -> None:
@@ -45,14 +47,9 @@ class StarTrackerNode(SimNode):
             omega = (Rotation.from_quat(prev).inv() * Rotation.from_quat(q_true)).as_rotvec()
             omega /= self.timing.dt
         meas = self.model.measure(q_true, omega)
-        m = self.msg
-        m.header.stamp = truth.header.stamp
-        mq = m.quaternion
-        if meas is None:
-            mq.x = mq.y = mq.z = mq.w = 0.0
-        else:
-            mq.x, mq.y, mq.z, mq.w = (float(x) for x in meas)
-        self.pub(m)
+        self.msg.header.stamp = wire.stamp(from_msg(truth.header.stamp))
+        self.msg.quaternion = wire.quaternion(NO_SOLUTION if meas is None else meas)
+        self.pub(self.msg)
 
 
 def main() -> None:
