@@ -78,14 +78,15 @@ class RecursiveMoments:
         n0 = self.n
         n = n0 + count
         k = np.arange(n0 + 1, n + 1, dtype=float)[:, None]  # global sample index
-        # Running exact mean M_k = c + sum(w - c) / k, shifted by c against cancellation.
+        # Running exact mean M_k = c + sum(w - c) / k with c the mean so far (or w_1),
+        # shifted by c against cancellation.
         if n0 >= 2:
             c = self._m
         elif n0 == 1:
             c = self._first
         else:
             c = x[0].copy()
-        m_k = c + (np.cumsum(x - c, axis=0) + n0 * (self._wm - c if n0 == 1 else 0.0)) / k
+        m_k = c + np.cumsum(x - c, axis=0) / k
         d_k = (x - m_k) ** 2
         if n0 >= 2:
             total = n0 * self._dbar + d_k.sum(axis=0)
@@ -143,37 +144,58 @@ class RecursiveMoments:
         return np.sqrt(self.welford_variance)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
+Vec = tuple[float, float, float]
+
+
+def _mat_vec(m: tuple[float, ...], v: Vec) -> Vec:
+    """m v for a row-major 3x3 m given as 9 floats."""
     x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return (
+        m[0] * x + m[1] * y + m[2] * z,
+        m[3] * x + m[4] * y + m[5] * z,
+        m[6] * x + m[7] * y + m[8] * z,
+    )
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for 3-vectors (cheaper than np.cross for one pair)."""
-    a0, a1, a2 = a
-    b0, b1, b2 = b
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+def _rate_derivative(
+    j: tuple[float, ...], ji: tuple[float, ...], w: Vec, h: Vec, drive: Vec
+) -> Vec:
+    """w' = J^-1 (drive - w x (J w + h)), rad/s^2; drive = tau_d - tau_w + M_ext, N m."""
+    lx, ly, lz = _mat_vec(j, w)
+    lx, ly, lz = lx + h[0], ly + h[1], lz + h[2]
+    wx, wy, wz = w
+    return _mat_vec(
+        ji,
+        (
+            drive[0] - (wy * lz - wz * ly),
+            drive[1] - (wz * lx - wx * lz),
+            drive[2] - (wx * ly - wy * lx),
+        ),
+    )
 
 
 class RateKalmanFilter:
     """Kalman filter removing gyro noise from the calibrated body rate.
 
     State x = [w (3) rad/s, tau_d (3) N m]: the body rate and an unknown disturbance torque
-    (gravity gradient and the like) modelled as a random walk. Process model, Euler's
-    equations with the known inertia J, wheel torque tau_w (applied to the wheels, body
-    frame) and wheel momentum h_w (body frame):
-        J w' = -w x (J w + h_w) - tau_w + tau_d,   h_w' = tau_w,   tau_d' = white.
-    Each sample is propagated by Heun's method (RK2), the covariance by the second-order
-    transition matrix of the model linearised at mid-interval.
+    modelled as a random walk. Process model, Euler's equations with the known inertia J,
+    wheel torque tau_w (applied to the wheels, body frame), wheel momentum h_w (body frame)
+    and an optional modelled external torque M_ext (e.g. gravity gradient computed from the
+    star-tracker attitude and the orbit; zero if not given):
+        J w' = -w x (J w + h_w) - tau_w + M_ext + tau_d,   h_w' = tau_w,   tau_d' = white.
+    Each sample is propagated by Heun's method (RK2); the covariance by the transition
+    matrix Phi = I + F dt of the model linearised at mid-interval, F = [[A, J^-1], [0, 0]],
+    A = J^-1 ([(J w + h_w) x] - [w x] J).
 
     Measurement: the calibrated gyro sample z is the MEAN rate over (t - dt, t],
         z = (1/dt) int w dt + v,  v ~ N(0, diag(meas_var)),
-    predicted to second order in dt from the state at t - dt, with its Jacobian on the state
-    at t, H = I - F dt / 2 + F^2 dt^2 / 6 (rate rows; F the model Jacobian). The output is
-    the filtered estimate of that same mean rate and its 1-sigma.
+    predicted to second order in dt, with Jacobian on the state at t H = [I - A dt/2,
+    -J^-1 dt/2] (first order; the process noise inside one interval is neglected in the
+    correlation of z with the end state). The output is the filtered estimate of that same
+    mean rate, H x+ to first order, and its 1-sigma sqrt(diag(H P+ H^T)).
 
-    Noise densities: torque_psd (N^2 m^2 / s) drives tau_d, rate_psd (rad^2 / s^3) is white
-    unmodelled angular acceleration on w; scalars or (3,) per axis.
+    Noise densities, scalars or (3,) per axis: torque_psd (N^2 m^2 / s) drives tau_d,
+    rate_psd (rad^2 / s^3) is white unmodelled angular acceleration on w.
     """
 
     def __init__(
@@ -186,12 +208,14 @@ class RateKalmanFilter:
     ) -> None:
         self.inertia = np.asarray(inertia, dtype=float).reshape(3, 3)
         self.inertia_inv = np.linalg.inv(self.inertia)
+        self._j = tuple(self.inertia.ravel().tolist())
+        self._ji = tuple(self.inertia_inv.ravel().tolist())
         self.torque_psd = np.broadcast_to(np.asarray(torque_psd, dtype=float), (3,)).copy()
         self.rate_psd = np.broadcast_to(np.asarray(rate_psd, dtype=float), (3,)).copy()
         self.torque0_sigma = float(torque0_sigma)
+        self._eye3 = np.eye(3)
+        self._dt = -1.0
         self.set_measurement_variance(meas_var)
-        self._q_dt = -1.0
-        self._qc_tau = self.inertia_inv @ np.diag(self.torque_psd) @ self.inertia_inv.T
         self.reset()
 
     def set_measurement_variance(self, var: np.ndarray) -> None:
@@ -203,18 +227,18 @@ class RateKalmanFilter:
         self._r = np.diag(v)
 
     def reset(self, omega0: np.ndarray | None = None, torque0: np.ndarray | None = None) -> None:
-        """Restart: from omega0 (3,) rad/s if given (its 1-sigma sqrt(meas_var)), otherwise
-        from the next sample; tau_d starts at torque0 (3,) N m (default 0), 1-sigma
+        """Restart from omega0 (3,) rad/s (1-sigma sqrt(meas_var)), or, if None, from the
+        next sample; tau_d starts at torque0 (3,) N m (default 0) with 1-sigma
         torque0_sigma."""
         self.x = np.zeros(6)
         self.p = np.zeros((6, 6))
-        self.p[3:, 3:] = np.eye(3) * self.torque0_sigma**2
+        self.p[3:, 3:] = self._eye3 * self.torque0_sigma**2
         if torque0 is not None:
-            self.x[3:] = np.asarray(torque0, dtype=float)
+            self.x[3:] = np.asarray(torque0, dtype=float).reshape(3)
         self.initialised = omega0 is not None
         if omega0 is not None:
-            self.x[:3] = np.asarray(omega0, dtype=float)
-            self.p[:3, :3] = self._r.copy()
+            self.x[:3] = np.asarray(omega0, dtype=float).reshape(3)
+            self.p[:3, :3] = self._r
 
     @property
     def omega(self) -> np.ndarray:
@@ -226,82 +250,98 @@ class RateKalmanFilter:
         """Estimated disturbance torque tau_d (3,), N m."""
         return self.x[3:].copy()
 
-    def _process_noise(self, dt: float) -> np.ndarray:
-        """Discrete process noise (6, 6) for a step dt (s), cached by dt."""
-        if dt != self._q_dt:
-            q = np.zeros((6, 6))
-            jq = self._qc_tau  # J^-1 Q_tau J^-T
-            q[:3, :3] = np.diag(self.rate_psd) * dt + self._qc_tau * (dt**3 / 3.0)
-            q[:3, 3:] = self.inertia_inv @ np.diag(self.torque_psd) * (dt**2 / 2.0)
-            q[3:, :3] = q[:3, 3:].T
-            q[3:, 3:] = np.diag(self.torque_psd) * dt
-            del jq
-            self._q = q
-            self._q_dt = dt
-        return self._q
+    @property
+    def covariance(self) -> np.ndarray:
+        """State covariance (6, 6), rad^2/s^2, rad N m / s, N^2 m^2."""
+        return self.p.copy()
+
+    def _set_dt(self, dt: float) -> None:
+        """Blocks of Phi, H and the discrete process noise that depend on dt (s) only."""
+        ji = self.inertia_inv
+        qt = np.diag(self.torque_psd)
+        self._phi = np.eye(6)
+        self._phi[:3, 3:] = ji * dt
+        self._h = np.zeros((3, 6))
+        self._h[:, 3:] = -0.5 * dt * ji
+        q = np.empty((6, 6))
+        q[:3, :3] = np.diag(self.rate_psd) * dt + ji @ qt @ ji.T * (dt**3 / 3.0)
+        q[:3, 3:] = ji @ qt * (dt**2 / 2.0)
+        q[3:, :3] = q[:3, 3:].T
+        q[3:, 3:] = qt * dt
+        self._q = q
+        self._ji_dt = ji * dt
+        self._dt = dt
 
     def step(
-        self, z: np.ndarray, dt: float, wheel_torque: np.ndarray, wheel_momentum: np.ndarray
+        self,
+        z: np.ndarray,
+        dt: float,
+        wheel_torque: np.ndarray,
+        wheel_momentum: np.ndarray,
+        external_torque: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Filter one sample; return (mean rate over (t - dt, t] (3,) rad/s, its 1-sigma (3,)).
 
-        z: calibrated gyro mean rate over (t - dt, t], rad/s; wheel_torque: torque applied to
-        the wheels over the interval, body frame, N m; wheel_momentum: wheel momentum at the
-        START of the interval, t - dt, body frame, N m s.
+        z: calibrated gyro mean rate over (t - dt, t], rad/s, body frame. wheel_torque:
+        torque applied to the wheels over the interval (the body feels minus it), N m.
+        wheel_momentum: wheel momentum at the START of the interval, t - dt, N m s.
+        external_torque: modelled external torque over the interval, N m (None: zero).
+        All vectors (3,), body frame.
         """
         z = np.asarray(z, dtype=float)
         if not self.initialised:
             self.x[:3] = z
-            self.p[:3, :3] = self._r.copy()
+            self.p[:3, :3] = self._r
             self.initialised = True
             return z.copy(), np.sqrt(self.meas_var)
-        tau = np.asarray(wheel_torque, dtype=float)
-        h0 = np.asarray(wheel_momentum, dtype=float)
-        j, ji = self.inertia, self.inertia_inv
-        w0 = self.x[:3]
-        drive = self.x[3:] - tau
+        if dt != self._dt:
+            self._set_dt(dt)
+        j, ji = self._j, self._ji
+        tx, ty, tz = np.asarray(wheel_torque, dtype=float).tolist()
+        hx, hy, hz = np.asarray(wheel_momentum, dtype=float).tolist()
+        xs = self.x.tolist()
+        dx, dy, dz = xs[3] - tx, xs[4] - ty, xs[5] - tz
+        if external_torque is not None:
+            ex, ey, ez = np.asarray(external_torque, dtype=float).tolist()
+            dx, dy, dz = dx + ex, dy + ey, dz + ez
+        drive = (dx, dy, dz)
         # Heun's method on w; h is linear in time over the interval.
-        h1 = h0 + dt * tau
-        k1 = ji @ (drive - _cross(w0, j @ w0 + h0))
-        we = w0 + dt * k1
-        k2 = ji @ (drive - _cross(we, j @ we + h1))
-        w1 = w0 + (0.5 * dt) * (k1 + k2)
-        z_pred = w0 + dt * (k1 / 3.0 + k2 / 6.0)  # mean of w over the interval
-        # Linearised model at mid-interval: F = [[A, J^-1], [0, 0]].
-        wm = 0.5 * (w0 + w1)
-        a = ji @ (_skew(j @ wm + 0.5 * (h0 + h1)) - _skew(wm) @ j)
-        adt = a * dt
-        phi_ww = np.eye(3) + adt + 0.5 * (adt @ adt)
-        phi_wd = (ji + 0.5 * (adt @ ji)) * dt
-        p = self.p
-        pww, pwd, pdd = p[:3, :3], p[:3, 3:], p[3:, 3:]
-        # P <- Phi P Phi^T + Q, Phi = [[phi_ww, phi_wd], [0, I]].
-        t1 = phi_ww @ pww + phi_wd @ pwd.T
-        t2 = phi_ww @ pwd + phi_wd @ pdd
-        q = self._process_noise(dt)
-        pn = np.empty((6, 6))
-        pn[:3, :3] = t1 @ phi_ww.T + t2 @ phi_wd.T
-        pn[:3, 3:] = t2
-        pn[3:, :3] = t2.T
-        pn[3:, 3:] = pdd
-        pn += q
-        # Measurement Jacobian on the end state (rate rows).
-        h_w = np.eye(3) - 0.5 * adt + (adt @ adt) / 6.0
-        h_d = (-0.5 * ji + (adt @ ji) / 6.0) * dt
-        ph = pn[:, :3] @ h_w.T + pn[:, 3:] @ h_d.T  # P H^T (6, 3)
-        c = h_w @ ph[:3] + h_d @ ph[3:]  # H P H^T (3, 3)
-        s = c + self._r
-        s_inv = np.linalg.inv(s)
-        gain = ph @ s_inv
+        w0 = (xs[0], xs[1], xs[2])
+        h1 = (hx + dt * tx, hy + dt * ty, hz + dt * tz)
+        k1 = _rate_derivative(j, ji, w0, (hx, hy, hz), drive)
+        we = (w0[0] + dt * k1[0], w0[1] + dt * k1[1], w0[2] + dt * k1[2])
+        k2 = _rate_derivative(j, ji, we, h1, drive)
+        hd, c1, c2 = 0.5 * dt, dt / 3.0, dt / 6.0
+        w1 = [w0[i] + hd * (k1[i] + k2[i]) for i in range(3)]
+        z_pred = [w0[i] + c1 * k1[i] + c2 * k2[i] for i in range(3)]  # mean w, interval
+        # A dt at mid-interval: A = J^-1 ([L x] - [w x] J), L = J w + h.
+        wx, wy, wz = (0.5 * (w0[i] + w1[i]) for i in range(3))
+        lx, ly, lz = _mat_vec(j, (wx, wy, wz))
+        lx, ly, lz = lx + h1[0] - hd * tx, ly + h1[1] - hd * ty, lz + h1[2] - hd * tz
+        j0, j1, j2, j3, j4, j5, j6, j7, j8 = j
+        m = np.array(
+            [
+                [wz * j3 - wy * j6, -lz + wz * j4 - wy * j7, ly + wz * j5 - wy * j8],
+                [lz - wz * j0 + wx * j6, -wz * j1 + wx * j7, -lx - wz * j2 + wx * j8],
+                [-ly + wy * j0 - wx * j3, lx + wy * j1 - wx * j4, wy * j2 - wx * j5],
+            ]
+        )
+        adt = self._ji_dt @ m
+        phi, hm = self._phi, self._h
+        phi[:3, :3] = self._eye3 + adt
+        hm[:, :3] = self._eye3 - 0.5 * adt
+        pn = phi @ self.p @ phi.T + self._q
+        ph = pn @ hm.T  # P H^T (6, 3)
+        c = hm @ ph  # H P H^T (3, 3)
+        s_inv = np.linalg.inv(c + self._r)
         nu = z - z_pred
-        x = np.concatenate((w1, self.x[3:]))
-        self.x = x + gain @ nu
-        pn -= gain @ ph.T
+        self.x[:3] = w1
+        self.x += ph @ (s_inv @ nu)
+        pn -= ph @ s_inv @ ph.T
         self.p = 0.5 * (pn + pn.T)
-        # Posterior mean rate and its covariance H P+ H^T = C S^-1 R.
-        rate = z_pred + c @ (s_inv @ nu)
-        cov = c @ s_inv @ self._r
-        return rate, np.sqrt(np.diag(cov))
+        # Posterior mean rate and the diagonal of H P+ H^T = C S^-1 R.
+        w_gain = c @ s_inv
+        return z_pred + w_gain @ nu, np.sqrt(np.diagonal(w_gain) * self.meas_var)
 
 
 def allan_summary(rate_samples: np.ndarray, rate_hz: float) -> dict:

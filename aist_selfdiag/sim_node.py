@@ -13,12 +13,12 @@ from typing import Any, Callable
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from aist_selfdiag import graph, wire
 from aist_selfdiag.config import ConfigError
+from aist_selfdiag.lean_executor import LeanExecutor
 from aist_selfdiag_msgs.msg import NodeReport, SimCommand
 
 
@@ -30,6 +30,7 @@ class SimNode(Node):
             name,
             automatically_declare_parameters_from_overrides=True,
             allow_undeclared_parameters=True,
+            start_parameter_services=False,
         )
         if not self.get_parameter('use_sim_time').value:
             self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
@@ -137,8 +138,7 @@ def run_node(factory: Callable[[], SimNode]) -> None:
     code = 0
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        executor = LeanExecutor(node)
         while rclpy.ok() and not node.finished:
             executor.spin_once(timeout_sec=0.5)
     except KeyboardInterrupt:

@@ -1,0 +1,52 @@
+"""A lean spin loop for one node: one wait set, and every ready subscription drained.
+
+rclpy's SingleThreadedExecutor rebuilds its wait set and runs a coroutine per message,
+which costs more than the work of the simulation's nodes. This loop waits on the node's
+subscriptions and timers only (the nodes start no parameter services) and, once woken,
+takes every queued message of each ready subscription before waiting again.
+"""
+
+from __future__ import annotations
+
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+
+
+class LeanExecutor:
+    """Spins a single node whose entities are all created before the first spin."""
+
+    def __init__(self, node: Node):
+        self.node = node
+        self.subs = list(node.subscriptions)
+        self.timers = list(node.timers)
+        self._context = node.context
+
+    def spin_once(self, timeout_sec: float) -> int:
+        """Wait up to timeout_sec, then handle everything ready; returns messages taken."""
+        subs, timers = self.subs, self.timers
+        ws = _rclpy.WaitSet(len(subs), 0, len(timers), 0, 0, 0, self._context.handle)
+        ws.clear_entities()
+        for s in subs:
+            ws.add_subscription(s.handle)
+        for t in timers:
+            ws.add_timer(t.handle)
+        ws.wait(int(timeout_sec * 1e9))
+        taken = 0
+        if timers:
+            ready_t = ws.get_ready_entities('timer')
+            for t in timers:
+                if t.handle.pointer in ready_t and t.handle.is_timer_ready():
+                    t.handle.call_timer()
+                    t.callback()
+        ready = ws.get_ready_entities('subscription')
+        for s in subs:
+            if s.handle.pointer not in ready:
+                continue
+            take, msg_type, raw, callback = s.handle.take_message, s.msg_type, s.raw, s.callback
+            while True:
+                info = take(msg_type, raw)
+                if info is None:
+                    break
+                callback(info[0])
+                taken += 1
+        return taken
