@@ -32,6 +32,11 @@ TOPICS: tuple[Topic, ...] = (
     Topic('/rw/torque_cmd', 'geometry_msgs/msg/Vector3Stamped', 'attitude_controller'),
     Topic('/maneuver/phase', MSGS + 'ManeuverPhase', 'attitude_controller'),
     Topic('/maneuver/plan', MSGS + 'ManeuverPlan', 'orchestrator'),
+    Topic('/fog/imu_calibrated', 'sensor_msgs/msg/Imu', 'calibrator'),
+    Topic('/calibration/result', MSGS + 'CalibrationResult', 'calibrator'),
+    Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'calibrator'),
+    Topic('/noise/estimate', MSGS + 'NoiseEstimate', 'noise_estimator'),
+    Topic('/fog/rate_filtered', 'sensor_msgs/msg/Imu', 'noise_estimator'),
 )
 
 # What each simulation node subscribes to (besides /sim/command).
@@ -40,9 +45,16 @@ SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
     'fog': ('/truth/angular_velocity',),
     'star_tracker': ('/truth/attitude',),
     'attitude_controller': ('/fog/imu', '/star_tracker/attitude', '/maneuver/plan'),
+    'calibrator': ('/fog/imu', '/star_tracker/attitude', '/maneuver/phase'),
+    'noise_estimator': ('/fog/imu_calibrated', '/rw/torque_cmd', '/rw/momentum',
+                        '/star_tracker/attitude', '/calibration/result'),
+    'orchestrator': ('/diagnostics',),
 }
 
-LIVE_NODES: tuple[str, ...] = ('dynamics', 'fog', 'star_tracker', 'attitude_controller')
+LIVE_NODES: tuple[str, ...] = ('dynamics', 'fog', 'star_tracker', 'attitude_controller',
+                               'calibrator', 'noise_estimator')
+# Nodes that only follow the data; the dynamics waits when one lags too far behind.
+FOLLOWERS: tuple[str, ...] = ('recorder', 'calibrator', 'noise_estimator')
 
 # Control topics between the orchestrator and the nodes; never recorded.
 COMMAND_TOPIC = '/sim/command'
@@ -84,5 +96,5 @@ def recorded_topics(nodes: tuple[str, ...]) -> list[Topic]:
 
 def expected_subscribers(name: str, nodes: tuple[str, ...], recorder: bool = True) -> int:
     """How many subscriptions a topic must have matched before the run starts."""
-    n = sum(1 for node in nodes if name in SUBSCRIPTIONS.get(node, ()))
+    n = sum(1 for node in (*nodes, 'orchestrator') if name in SUBSCRIPTIONS.get(node, ()))
     return n + (1 if recorder else 0)

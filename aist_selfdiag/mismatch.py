@@ -23,7 +23,7 @@ def mismatch_stats(t_ns: np.ndarray, err_rad_s: np.ndarray, window_s: tuple[floa
                    turns: list[tuple[float, float]]) -> dict:
     """rms, max |.|, and the largest |mean| over any single turn, per axis, deg/s."""
     t = t_ns * 1e-9
-    sel = (t >= window_s[0]) & (t <= window_s[1])
+    sel = (t > window_s[0]) & (t <= window_s[1])  # sample k covers (t_k - dt, t_k]
     e = err_rad_s[sel] * RAD2DEG
     ts = t[sel]
     turn_max = np.zeros(3)

@@ -10,13 +10,23 @@ import math
 
 import allantools
 import numpy as np
+from scipy.spatial.transform import Rotation
+
+from aist_selfdiag.spacecraft_dynamics import CircularOrbit, gravity_gradient_torque
 
 RAD_TO_DEG = 180.0 / math.pi
 ADEV_TO_BIAS_INSTABILITY = 0.664  # min ADEV / 0.664 for flicker (bias-instability) noise
 
-# Tuned defaults of RateKalmanFilter (see its docstring for how they were chosen).
-DEFAULT_TORQUE_PSD = 1.0e-12  # N^2 m^2 / s, random-walk spectral density of tau_d
-DEFAULT_RATE_PSD = 1.0e-16  # rad^2 / s^3, unmodelled white angular acceleration on omega
+# Tuned defaults of RateKalmanFilter. In steady state (per axis, J the axis inertia,
+# r = meas_var dt the noise density of the gyro, rad^2/s) the filter's bandwidth is
+# w0 = (torque_psd / (J^2 r))^(1/4) and its rate error 1-sigma sqrt(sqrt(2) r w0): with
+# ARW 0.003 deg/sqrt(h) (r = 7.6e-13 rad^2/s) and J ~ 400 kg m^2, 1e-15 gives w0 ~ 0.01 rad/s
+# and 5.7e-6 deg/s. That holds only while tau_d really is near-constant: gravity gradient
+# must be supplied as external_torque (its variation during 1 deg/s turns, ~4e-6 N m/s,
+# is far beyond what this density lets tau_d follow); without it use ~1e-11 (rate error
+# then ~2.5e-5 deg/s in turns).
+DEFAULT_TORQUE_PSD = 1.0e-15  # N^2 m^2 / s, random-walk spectral density of tau_d
+DEFAULT_RATE_PSD = 1.0e-18  # rad^2 / s^3, unmodelled white angular acceleration on omega
 DEFAULT_TORQUE0_SIGMA = 1.0e-3  # N m, prior 1-sigma of tau_d at (re)initialisation
 
 
@@ -195,7 +205,10 @@ class RateKalmanFilter:
     mean rate, H x+ to first order, and its 1-sigma sqrt(diag(H P+ H^T)).
 
     Noise densities, scalars or (3,) per axis: torque_psd (N^2 m^2 / s) drives tau_d,
-    rate_psd (rad^2 / s^3) is white unmodelled angular acceleration on w.
+    rate_psd (rad^2 / s^3) is white unmodelled angular acceleration on w. The defaults
+    assume the gravity gradient is given as external_torque (see DEFAULT_TORQUE_PSD), and
+    like the whole filter they rely on J and the wheel torque being known accurately: a
+    torque error of 1e-4 N m is seen as a disturbance this density follows only slowly.
     """
 
     def __init__(
@@ -239,6 +252,13 @@ class RateKalmanFilter:
         if omega0 is not None:
             self.x[:3] = np.asarray(omega0, dtype=float).reshape(3)
             self.p[:3, :3] = self._r
+
+    def restart_rate(self) -> None:
+        """Re-initialise the rate from the next sample (e.g. after a new calibration is
+        applied to the input), keeping the disturbance-torque estimate and its covariance."""
+        self.p[:3, :] = 0.0
+        self.p[:, :3] = 0.0
+        self.initialised = False
 
     @property
     def omega(self) -> np.ndarray:
@@ -342,6 +362,15 @@ class RateKalmanFilter:
         # Posterior mean rate and the diagonal of H P+ H^T = C S^-1 R.
         w_gain = c @ s_inv
         return z_pred + w_gain @ nu, np.sqrt(np.diagonal(w_gain) * self.meas_var)
+
+
+def gravity_gradient_model(
+    inertia: np.ndarray, q_body_eci: np.ndarray, orbit: CircularOrbit, t: float
+) -> np.ndarray:
+    """Modelled gravity-gradient torque (3,), N m, body frame, at time t (s) for a measured
+    attitude q (x, y, z, w), body in ECI, e.g. the star tracker's: external_torque input."""
+    r_body = Rotation.from_quat(q_body_eci).inv().apply(orbit.unit_position_eci(t))
+    return gravity_gradient_torque(np.asarray(inertia, dtype=float), r_body, orbit.mean_motion)
 
 
 def allan_summary(rate_samples: np.ndarray, rate_hz: float) -> dict:

@@ -85,6 +85,8 @@ class Run:
         self.reports: dict[str, dict[str, int]] = {}
         self.ready: set[str] = set()
         self.status: dict[str, Any] = {}
+        self.acks: dict[tuple[str, int], Any] = {}
+        self.verdicts: list[dict[str, Any]] = []
         self.sim_time = 0.0
         self.last_progress_wall = time.monotonic()
         self.seq = 0
@@ -133,13 +135,24 @@ class Run:
                                       graph.CONTROL_QOS)
         self.node.create_subscription(NodeReport, graph.REPORT_TOPIC, self._on_report,
                                       graph.CONTROL_QOS)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.diagnostics: dict[int, Any] = {}
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                      graph.DATA_QOS)
         from rclpy.executors import SingleThreadedExecutor
 
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
 
+    def _on_diagnostics(self, msg) -> None:
+        t = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self.diagnostics[t] = msg
+
     def _on_status(self, msg) -> None:
         self.status[msg.node] = msg
+        if msg.state in ('synced', 'applied'):
+            self.acks[(msg.node, msg.seq)] = msg
         if msg.node == 'dynamics':
             self.sim_time = msg.sim_time
             self.last_progress_wall = time.monotonic()
@@ -209,7 +222,9 @@ class Run:
         deadline_s = num(self.params, 'sim.lockstep_deadline_s')
         for i, ph in enumerate(self.scenario.phases):
             if ph.needs_verdict:
-                self.worst_channel = self.decide_worst_channel()
+                self.worst_channel = self.decide_worst_channel(ph.start_s)
+            if ph.apply_calibration:
+                self.sync('apply_calibration', ph.start_s, ('calibrator',))
             self.send_plan(i)
             seq = self.command('run_until', ph.end_s)
             self.last_progress_wall = time.monotonic()
@@ -224,9 +239,43 @@ class Run:
                                     f'{self.sim_time:.1f} s (phase {ph.name})')
             progress.update(ph.end_s, ph.name)
 
-    def decide_worst_channel(self) -> int | None:
-        """The channel the self-diagnosis reports worst; None until a verdict exists."""
-        return None
+    def sync(self, command: str, t: float, nodes: tuple[str, ...]) -> None:
+        """Send a command for simulated time t and wait until the nodes have acted on it."""
+        nodes = tuple(n for n in nodes if n in self.nodes)
+        seq = self.command(command, t)
+        deadline_s = num(self.params, 'sim.lockstep_deadline_s')
+        t0 = time.monotonic()
+        while not all((n, seq) in self.acks for n in nodes):
+            if time.monotonic() - t0 > deadline_s:
+                late = [n for n in nodes if (n, seq) not in self.acks]
+                raise RunFailed(f'{", ".join(late)} did not finish "{command}" at sim time '
+                                f'{t:g} s within {deadline_s:g} s')
+            self.spin(0.05)
+
+    def decide_worst_channel(self, t: float) -> int | None:
+        """The channel the self-diagnosis reports worst at simulated time t."""
+        if 'calibrator' not in self.nodes:
+            return None
+        self.sync('sync', t, ('calibrator',))
+        t_ns = int(round(t * 1e9))
+        deadline = time.monotonic() + 5.0
+        while t_ns not in self.diagnostics and time.monotonic() < deadline:
+            self.spin(0.05)
+        msg = self.diagnostics.get(t_ns)
+        if msg is None:
+            return None
+        levels, mismatch = [], []
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            levels.append(int.from_bytes(st.level, 'little') if isinstance(st.level, bytes)
+                          else int(st.level))
+            mismatch.append(abs(float(values.get('mismatch_deg_s', 'nan'))))
+        if not all(math.isfinite(m) for m in mismatch) or not any(mismatch):
+            return None
+        worst = max(range(len(mismatch)), key=lambda i: (levels[i], mismatch[i]))
+        self.verdicts.append({'t_s': t, 'levels': levels, 'mismatch_deg_s': mismatch,
+                              'worst_channel': worst})
+        return worst
 
     def collect_counts(self, timeout: float = 60.0) -> dict[str, Any]:
         """Ask every node for its counts until the recorder has recorded all of them."""
@@ -325,6 +374,7 @@ def main(argv: list[str] | None = None) -> int:
         progress = Progress(run.scenario.duration_s, not args.no_progress)
         wall0 = time.monotonic()
         run.run_phases(progress)
+        run.sync('sync', run.scenario.duration_s, ('calibrator', 'noise_estimator'))
         wall = time.monotonic() - wall0
         progress.close()
         counts = run.collect_counts()
@@ -347,11 +397,11 @@ def main(argv: list[str] | None = None) -> int:
     if code != EXIT_OK:
         print(f'run_all.py: {message}', file=sys.stderr)
         return code
-    from aist_selfdiag.report import build_report, print_table
+    from aist_selfdiag.report import build_report, print_table, public
 
     report = build_report(run.bag, run.params, run.scenario, wall_time_s=wall,
-                          counts=counts, phases=run.phase_log)
-    (run.out / 'report.json').write_text(json.dumps(report, indent=2))
+                          counts=counts, phases=run.phase_log, verdicts=run.verdicts)
+    (run.out / 'report.json').write_text(json.dumps(public(report), indent=2))
     print_table(report, run.out)
     return EXIT_OK
 

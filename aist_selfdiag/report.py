@@ -8,53 +8,267 @@ from typing import Any
 
 import numpy as np
 
-from aist_selfdiag.bag_streams import read_streams
+from aist_selfdiag.bag_streams import Streams, read_streams
 from aist_selfdiag.config import truth_summary, vec
-from aist_selfdiag.mismatch import align, mismatch_stats, turn_intervals
+from aist_selfdiag.mismatch import RAD2DEG, align, mismatch_stats, turn_intervals
+
+STREAM_TOPICS = {
+    '/fog/imu': 'imu',
+    '/truth/angular_velocity': 'vector3',
+    '/truth/attitude': 'quaternion',
+    '/fog/imu_calibrated': 'imu',
+    '/fog/rate_filtered': 'imu',
+    '/star_tracker/attitude': 'quaternion',
+    '/calibration/result': 'messages',
+    '/noise/estimate': 'messages',
+    '/diagnostics': 'messages',
+}
 
 
-def build_report(bag: Path, params: dict[str, Any], scenario, wall_time_s: float,
-                 counts: dict[str, Any], phases: list[dict]) -> dict[str, Any]:
-    """Everything report.json holds for a live run."""
-    streams = read_streams(bag, {'/fog/imu': 'imu', '/truth/angular_velocity': 'vector3'})
-    t_fog, reading = streams.get('/fog/imu')
-    t_true, w_true = streams.get('/truth/angular_velocity')
-    ia, ib = align(t_fog, t_true)
-    nominal = vec(params, 'fog.nominal_axes', 9).reshape(3, 3)
-    raw_body = np.linalg.solve(nominal, reading[ia].T).T
-    err = raw_body - w_true[ib]
-    window = (0.0, scenario.duration_s)
-    raw = mismatch_stats(t_fog[ia], err, window,
-                         turn_intervals(streams.phases, *window))
-    sim_time = scenario.duration_s
+def calibration_dict(msg: Any) -> dict[str, Any]:
+    """A /calibration/result message in the CAL shape of report.json / calibration.json."""
+    def lst(a, shape=None):
+        arr = np.asarray(a, dtype=float)
+        if shape:
+            arr = arr.reshape(shape)
+        return [_clean(x) for x in arr.tolist()] if arr.ndim == 1 else \
+            [[_clean(x) for x in row] for row in arr.tolist()]
+
     return {
-        'scenario': scenario.name,
-        'seed': int(params['sim.seed']),
-        'sim_time_s': sim_time,
-        'wall_time_s': wall_time_s,
-        'real_time_factor': sim_time / wall_time_s if wall_time_s > 0 else math.inf,
-        'truth': truth_summary(params),
-        'mismatch_deg_s': {'raw': raw},
-        'phases': phases,
-        'segments': streams.phases,
-        'messages': streams.counts,
-        'published': counts.get('published', {}),
+        'method': msg.method, 'source': msg.source, 'samples': int(msg.samples),
+        'intervals': int(msg.intervals), 'stamp_s': _stamp_s(msg.header),
+        'applied': bool(msg.applied),
+        'scale_factor_error': lst(msg.scale_factor_error),
+        'scale_factor_K': lst(msg.scale_factor_k),
+        'bias_rad_s': lst(msg.bias_rad_s),
+        'misalignment_rad': lst(msg.misalignment_rad, (3, 2)),
+        'axes_body': lst(msg.axes_body, (3, 3)),
+        'measurement_matrix': lst(msg.measurement_matrix, (3, 3)),
+        'sigma': {
+            'scale_factor_error': lst(msg.sigma_scale_factor_error),
+            'bias_rad_s': lst(msg.sigma_bias_rad_s),
+            'misalignment_rad': lst(msg.sigma_misalignment_rad, (3, 2)),
+        },
     }
 
 
-def print_table(report: dict[str, Any], out: Path) -> None:
-    """The short end-of-run table."""
+def _clean(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _stamp_s(h) -> float:
+    return h.stamp.sec + h.stamp.nanosec * 1e-9
+
+
+def errors_against_truth(cal: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
+    """Estimate minus truth, with |error| / sigma, per parameter."""
+    out: dict[str, Any] = {}
+    for key in ('scale_factor_error', 'bias_rad_s', 'misalignment_rad'):
+        est = np.asarray(_nan(cal[key]), dtype=float)
+        tru = np.asarray(truth[key], dtype=float)
+        sig = np.asarray(_nan(cal['sigma'][key]), dtype=float)
+        err = est - tru
+        out[key] = {'error': _lists(err), 'sigma': _lists(sig),
+                    'error_over_sigma': _lists(np.abs(err) / sig)}
+    return out
+
+
+def _nan(a):
+    if isinstance(a, list):
+        return [_nan(x) for x in a]
+    return math.nan if a is None else a
+
+
+def _lists(a: np.ndarray):
+    return [_clean(x) if np.ndim(x) == 0 else [_clean(y) for y in x] for x in a.tolist()]
+
+
+def stage_mismatch(streams: Streams, topic: str, window: tuple[float, float],
+                   nominal: np.ndarray | None = None) -> dict[str, Any]:
+    """Mismatch of one stage's body rate against the truth over a window, deg/s."""
+    t_s, v = streams.get(topic)
+    t_true, w_true = streams.get('/truth/angular_velocity')
+    ia, ib = align(t_s, t_true)
+    body = v[ia] if nominal is None else np.linalg.solve(nominal, v[ia].T).T
+    return mismatch_stats(t_s[ia], body - w_true[ib], window,
+                          turn_intervals(streams.phases, *window))
+
+
+def build_report(bag: Path, params: dict[str, Any], scenario, wall_time_s: float,
+                 counts: dict[str, Any], phases: list[dict],
+                 verdicts: list[dict] | None = None) -> dict[str, Any]:
+    """Everything report.json holds for a live run."""
+    streams = read_streams(bag, STREAM_TOPICS)
+    nominal = vec(params, 'fog.nominal_axes', 9).reshape(3, 3)
+    full = (0.0, scenario.duration_s)
+    apply_t = next((p.start_s for p in scenario.phases if p.apply_calibration), None)
+    post = (apply_t, scenario.duration_s) if apply_t is not None else full
+    mismatch = {'raw': stage_mismatch(streams, '/fog/imu', full, nominal)}
+    if streams.get('/fog/imu_calibrated')[0].size:
+        mismatch['calibrated'] = stage_mismatch(streams, '/fog/imu_calibrated', post)
+    if streams.get('/fog/rate_filtered')[0].size:
+        mismatch['denoised'] = stage_mismatch(streams, '/fog/rate_filtered', post)
+    truth = truth_summary(params)
+    report: dict[str, Any] = {
+        'scenario': scenario.name,
+        'seed': int(params['sim.seed']),
+        'sim_time_s': scenario.duration_s,
+        'wall_time_s': wall_time_s,
+        'real_time_factor': scenario.duration_s / wall_time_s if wall_time_s > 0 else None,
+        'truth': truth,
+        'mismatch_deg_s': mismatch,
+    }
+    results = streams.messages.get('/calibration/result', [])
+    final = {}
+    for msg in results:
+        final[msg.method] = msg  # the last of each method is the run's result
+    if final:
+        report['calibration'] = {m: calibration_dict(msg) for m, msg in final.items()}
+        report['calibration_errors'] = {m: errors_against_truth(c, truth)
+                                        for m, c in report['calibration'].items()}
+        applied = [calibration_dict(m) for m in results if m.applied and m.method == 'lsq']
+        if applied:
+            report['calibration_applied'] = applied[0]
+    noise = streams.messages.get('/noise/estimate', [])
+    report['noise'] = noise_summary(streams, noise, params, full)
+    diags = streams.messages.get('/diagnostics', [])
+    report['diagnostics'] = diagnostics_summary(diags, verdicts or [])
+    report['phases'] = phases
+    report['segments'] = streams.phases
+    report['messages'] = streams.counts
+    report['published'] = counts.get('published', {})
+    report['_streams'] = streams
+    return report
+
+
+def noise_summary(streams: Streams, noise_msgs: list, params: dict[str, Any],
+                  window: tuple[float, float]) -> dict[str, Any]:
+    """Formula (11)'s last estimate and the Allan-deviation figures of the raw gyro."""
+    from aist_selfdiag.noise_estimation import allan_summary
+
+    out: dict[str, Any] = {}
+    if noise_msgs:
+        last = noise_msgs[-1]
+        out['mean_rad_s'] = [_clean(x) for x in np.asarray(last.mean_rad_s).tolist()]
+        out['variance_rad2_s2'] = [_clean(x) for x in
+                                   np.asarray(last.variance_rad2_s2).tolist()]
+        out['sigma_rad_s'] = [_clean(x) for x in np.asarray(last.sigma_rad_s).tolist()]
+        out['samples'] = int(last.samples)
+    hold = _longest_hold(streams.phases)
+    t_fog, reading = streams.get('/fog/imu')
+    if hold is not None and t_fog.size:
+        t = t_fog * 1e-9
+        sel = (t > hold[0]) & (t <= hold[1])
+        if sel.sum() > 1000:
+            rate_hz = float(params['fog.rate_hz'])
+            allan = allan_summary(reading[sel], rate_hz)
+            out['allan_window_s'] = list(hold)
+            out['arw_deg_rt_h'] = [_clean(x) for x in np.asarray(allan['arw_deg_rt_h'])]
+            out['bias_instability_deg_h'] = [
+                _clean(x) for x in np.asarray(allan['bias_instability_deg_h'])]
+            out['_allan'] = allan
+    return out
+
+
+def _longest_hold(segments: list[dict]) -> tuple[float, float] | None:
+    holds = [(s['t_start'], s['t_end']) for s in segments if s['segment'] == 'hold']
+    return max(holds, key=lambda h: h[1] - h[0]) if holds else None
+
+
+def diagnostics_summary(diags: list, verdicts: list[dict]) -> dict[str, Any]:
+    """The first verdict that chose the calibration axis, and the levels at the end."""
+    out: dict[str, Any] = {'verdicts': verdicts}
+    if verdicts:
+        out['worst_channel'] = verdicts[0]['worst_channel']
+        out['levels_before_calibration'] = verdicts[0]['levels']
+    if diags:
+        last = diags[-1]
+        out['levels'] = [_level(s.level) for s in last.status]
+        out['level_names'] = [['OK', 'WARN', 'ERROR', 'STALE'][lv] for lv in out['levels']]
+        out['final_values'] = [{kv.key: kv.value for kv in s.values} for s in last.status]
+    return out
+
+
+def _level(v) -> int:
+    if isinstance(v, (bytes, bytearray)):
+        return int.from_bytes(v, 'little')
+    return int(v)
+
+
+def public(report: dict[str, Any]) -> dict[str, Any]:
+    """The report without in-memory helpers (for JSON)."""
+    out = {k: v for k, v in report.items() if not k.startswith('_')}
+    if 'noise' in out:
+        out['noise'] = {k: v for k, v in out['noise'].items() if not k.startswith('_')}
+    return out
+
+
+def table(report: dict[str, Any]) -> str:
+    """The end-of-run table: mismatch per stage, estimates against truth."""
+    rtf = report.get('real_time_factor')
     lines = [
         f"scenario {report['scenario']}, seed {report['seed']}: "
         f"{report['sim_time_s']:.0f} sim s in {report['wall_time_s']:.1f} wall s, "
-        f"real-time factor {report['real_time_factor']:.0f}x",
+        f"real-time factor {rtf:.0f}x" if rtf else '',
         '',
-        f"{'mismatch (deg/s)':<24}{'X':>12}{'Y':>12}{'Z':>12}",
+        f"{'mismatch (deg/s)':<28}{'X':>11}{'Y':>11}{'Z':>11}   window (s)",
     ]
     for stage, st in report['mismatch_deg_s'].items():
-        lines.append(f"{stage + ' rms':<24}" + ''.join(f'{v:12.2e}' for v in st['rms']))
-        lines.append(f"{stage + ' max |.|':<24}" + ''.join(f'{v:12.2e}' for v in st['max_abs']))
+        w = st['window_s']
+        for label, key in (('rms', 'rms'), ('max |.|', 'max_abs'),
+                           ('turn |mean| max', 'turn_mean_abs_max')):
+            vals = ''.join(f'{v:11.2e}' if v is not None else f"{'-':>11}" for v in st[key])
+            lines.append(f"{stage + ' ' + label:<28}{vals}   {w[0]:.0f}-{w[1]:.0f}")
+    cal = report.get('calibration', {})
+    truth = report['truth']
+    if cal:
+        lines += ['', f"{'estimate':<28}{'X':>11}{'Y':>11}{'Z':>11}"]
+        rows = [('scale factor error (ppm)', 'scale_factor_error', 1e6),
+                ('bias (deg/h)', 'bias_rad_s', RAD2DEG * 3600.0)]
+        for label, key, k in rows:
+            lines.append(f"{'truth ' + label:<28}" + ''.join(f'{v * k:11.1f}'
+                                                             for v in truth[key]))
+            for method in ('paper', 'lsq'):
+                if method not in cal:
+                    continue
+                est = cal[method][key]
+                sig = cal[method]['sigma'][key]
+                lines.append(f"{method + ' ' + label:<28}" + ''.join(
+                    _pm(e, s, k) for e, s in zip(est, sig)))
+        for j, ang in enumerate(('alpha', 'beta')):
+            label = f'{ang} (arcsec)'
+            k = RAD2DEG * 3600.0
+            lines.append(f"{'truth ' + label:<28}" + ''.join(
+                f'{row[j] * k:11.1f}' for row in truth['misalignment_rad']))
+            for method in ('paper', 'lsq'):
+                if method not in cal:
+                    continue
+                est = cal[method]['misalignment_rad']
+                sig = cal[method]['sigma']['misalignment_rad']
+                lines.append(f"{method + ' ' + label:<28}" + ''.join(
+                    _pm(e[j], s[j], k) for e, s in zip(est, sig)))
+    diag = report.get('diagnostics', {})
+    if 'level_names' in diag:
+        before = diag.get('levels_before_calibration')
+        names = ['OK', 'WARN', 'ERROR', 'STALE']
+        lines += ['', 'self-diagnosis: ' + (
+            f"before calibration {[names[lv] for lv in before]}, worst channel "
+            f"{'XYZ'[diag['worst_channel']]}; " if before else '')
+            + f"at the end {diag['level_names']}"]
+    return '\n'.join(lines)
+
+
+def _pm(e, s, k) -> str:
+    if e is None:
+        return f"{'-':>11}"
+    if s is None:
+        return f'{e * k:11.1f}'
+    return f'{e * k:6.1f}±{s * k:<4.1f}'[:11].rjust(11)
+
+
+def print_table(report: dict[str, Any], out: Path) -> None:
+    """Print the table, where everything went."""
     total = sum(report['messages'].values())
-    lines += ['', f"messages recorded: {total} on {len(report['messages'])} topics",
-              f'output: {out}/ (bag/, report.json)']
-    print('\n'.join(lines))
+    print(table(report))
+    print(f"\nmessages recorded: {total} on {len(report['messages'])} topics"
+          f'\noutput: {out}/ (bag/, report.json, report.md, figures/)')

@@ -5,7 +5,8 @@ the angle the (corrected) gyro integrates along its nominal axis minus the angle
 star tracker saw about the same axis, fitted over every star-tracker sample of the
 segment; a fit uses all samples, so star-tracker noise averages out. A channel's level
 comes from its largest |mismatch| over the segments since the last reset, and from its
-noise compared with the datasheet.
+noise compared with the datasheet: a robust sigma (median absolute second difference of
+the last noise_window samples), which slews and control-torque steps do not inflate.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ class DiagnosisThresholds:
     noise_warn_ratio: float = 1.5
     noise_error_ratio: float = 3.0
     min_segment_s: float = 20.0
+    noise_window: int = 600
 
 
 @dataclass
@@ -70,8 +72,9 @@ class ChannelMonitor:
         self.last = np.zeros(3)
         self.n_segments = 0
         self.seg: _Segment | None = None
-        self._prev_reading: np.ndarray | None = None
-        self._dsum = np.zeros(3)
+        self._w1: np.ndarray | None = None
+        self._w2: np.ndarray | None = None
+        self._d2 = np.zeros((self.th.noise_window, 3))
         self._dn = 0
 
     def begin_segment(self, kind: str, t_ns: int) -> None:
@@ -82,11 +85,10 @@ class ChannelMonitor:
     def add_gyro(self, t_ns: int, body_rate: np.ndarray, dt: float) -> None:
         """One corrected body-rate sample (mean rate over (t - dt, t], rad/s)."""
         w = self.e0 @ body_rate
-        if self._prev_reading is not None:
-            d = w - self._prev_reading
-            self._dsum += d * d
+        if self._w2 is not None:
+            self._d2[self._dn % self.th.noise_window] = w - 2.0 * self._w1 + self._w2
             self._dn += 1
-        self._prev_reading = w
+        self._w2, self._w1 = self._w1, w
         if self.seg is not None and self.seg.q_anchor is not None:
             self.seg.theta += w * dt
 
@@ -126,10 +128,12 @@ class ChannelMonitor:
         self._close()
 
     def noise_sigma(self) -> np.ndarray:
-        """White-noise σ per channel from first differences (insensitive to slow motion)."""
-        if self._dn == 0:
+        """White-noise sigma per channel, rad/s: 1.4826 MAD of second differences / sqrt(6)."""
+        n = min(self._dn, self.th.noise_window)
+        if n < 30:
             return np.full(3, np.nan)
-        return np.sqrt(self._dsum / self._dn / 2.0)
+        d2 = self._d2[:n]
+        return 1.4826 * np.median(np.abs(d2), axis=0) / math.sqrt(6.0)
 
     def status(self) -> list[ChannelStatus]:
         """Per-channel verdicts from what has been seen since the last reset."""

@@ -19,7 +19,7 @@ from rclpy.parameter import Parameter
 from aist_selfdiag import graph, wire
 from aist_selfdiag.config import ConfigError
 from aist_selfdiag.lean_executor import LeanExecutor
-from aist_selfdiag_msgs.msg import NodeReport, SimCommand
+from aist_selfdiag_msgs.msg import NodeReport, SimCommand, SimStatus
 
 
 class SimNode(Node):
@@ -45,6 +45,7 @@ class SimNode(Node):
         self._last_seq = 0
         self.finished = False
         self._ready_sent = False
+        self._status_pub = None
         self._report_pub = self.create_publisher(NodeReport, graph.REPORT_TOPIC,
                                                  graph.CONTROL_QOS)
         self.create_subscription(SimCommand, graph.COMMAND_TOPIC, self._on_command,
@@ -102,6 +103,14 @@ class SimNode(Node):
         msg.topics = list(self.counts)
         msg.counts = [self.counts[t] for t in msg.topics]
         self._report_pub.publish(msg)
+
+    def send_status(self, state: str, seq: int, t_ns: int, steps: int = 0) -> None:
+        """Progress on /sim/status: followers report how far they have processed."""
+        if self._status_pub is None:
+            self._status_pub = self.create_publisher(SimStatus, graph.STATUS_TOPIC,
+                                                     graph.CONTROL_QOS)
+        self._status_pub.publish(SimStatus(node=self.get_name(), seq=seq,
+                                           sim_time=t_ns * 1e-9, state=state, steps=steps))
 
     def _on_command(self, cmd: SimCommand) -> None:
         if cmd.seq <= self._last_seq:

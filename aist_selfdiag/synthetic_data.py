@@ -200,7 +200,7 @@ def interleave(run: dict) -> Iterator[tuple]:
 
 
 def feed(run: dict, *consumers) -> None:
-    """Passes every sample of the run, in time order, to each consumer's add_gyro/add_star_tracker."""
+    """Passes the run's samples in time order to each consumer (add_gyro, add_star_tracker)."""
     for item in interleave(run):
         if item[0] == "gyro":
             for c in consumers:

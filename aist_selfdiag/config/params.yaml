@@ -12,7 +12,9 @@
     sim.control_rate_hz: 1.0        # [assumed] controller period 1 s; lockstep handshake rate
     sim.dynamics_substeps: 1        # RK4 sub-steps per sensor step (0.1 s at 10 Hz)
     sim.status_period_s: 50.0       # progress reports from dynamics, simulated seconds
-    sim.recorder_max_lag_s: 30.0    # dynamics waits when the recorder lags more than this
+    sim.follower_max_lag_s: 20.0    # dynamics waits when a follower (recorder, calibrator,
+                                    # noise estimator) lags more than this, simulated s
+    sim.follower_status_period_s: 2.0  # followers report progress this often, simulated s
     sim.lockstep_deadline_s: 30.0   # wall seconds a node may take to answer before the run fails
 
     # --- spacecraft -------------------------------------------------------------------
@@ -62,3 +64,17 @@
     controller.integral_time_s: 300.0         # [paper: integral correction] time constant
     controller.max_accel_deg_s2: 0.02         # slew acceleration limit (wheel torque bound)
     controller.default_rate_deg_s: 1.0        # [paper] turn rate about 1 deg/s
+
+    # --- calibrator and self-diagnosis ---------------------------------------------------
+    # The calibrator assumes the datasheet noise of the FOGs and star tracker above.
+    calibrator.result_period_s: 50.0          # /calibration/result while estimating
+    calibrator.diagnostics_period_s: 10.0     # /diagnostics
+    calibrator.segment_history_s: 600.0       # how far back a segment may start
+    diagnosis.mismatch_warn_deg_s: 3.0e-4     # |segment mismatch| of a channel for WARN
+    diagnosis.mismatch_error_deg_s: 1.5e-3    # ... and for ERROR
+    diagnosis.noise_warn_ratio: 1.5           # noise sigma / datasheet sigma for WARN
+    diagnosis.noise_error_ratio: 3.0          # ... and for ERROR
+    diagnosis.min_segment_s: 20.0             # shorter segments are not judged
+
+    # --- noise estimator -----------------------------------------------------------------
+    noise.estimate_period_s: 10.0             # /noise/estimate

@@ -4,8 +4,8 @@ At every control instant t_c it waits, deterministically, for the FOG sample sta
 the star-tracker sample at or just before t_c and a maneuver plan covering t_c; then it
 estimates the attitude (last valid star-tracker attitude propagated with the gyro rates),
 computes the wheel-torque command for [t_c, t_c + period) and publishes it stamped t_c.
-It announces every maneuver segment on /maneuver/phase. At t = 0, before any sample
-exists, it commands zero torque.
+It states the maneuver segment in progress on /maneuver/phase at every control instant.
+At t = 0, before any sample exists, it commands zero torque.
 """
 
 from __future__ import annotations
@@ -45,7 +45,6 @@ class AttitudeControllerNode(SimNode):
         self.sequencer: ManeuverSequencer | None = None
         self.active_phase = -1
         self.q_hold = self.q_initial
-        self.last_segment: tuple[int, int] | None = None
         self.pub_cmd = self.publisher('/rw/torque_cmd')
         self.pub_phase = self.publisher('/maneuver/phase')
         self.subscribe('/fog/imu', Imu, self.on_fog)
@@ -118,7 +117,7 @@ class AttitudeControllerNode(SimNode):
         if plan.phase_index != self.active_phase:
             self.start_phase(plan)
         t_s = t_c * 1e-9
-        self.announce_segment(plan, t_s)
+        self.announce_segment(plan, t_c)
         q_ref, w_ref, a_ref = self.sequencer.reference(t_s, horizon_s=self.timing.control_ns * 1e-9)
         if t_c == 0:
             tau = np.zeros(3)  # no measurement exists before the first sample
@@ -134,19 +133,17 @@ class AttitudeControllerNode(SimNode):
         msg.header = wire.Header(stamp=wire.stamp(t_c), frame_id='body')
         self.pub_cmd(msg)
 
-    def announce_segment(self, plan: ManeuverPlan, t_s: float) -> None:
-        index, kind, t0, t1, axis, angle, rate = self.sequencer.segment(t_s)
-        key = (plan.phase_index, index)
-        if key == self.last_segment:
-            return
-        self.last_segment = key
-        start_ns = int(round(max(t0, plan.t_start) * 1e9))
+    def announce_segment(self, plan: ManeuverPlan, t_c: int) -> None:
+        """The segment in progress at t_c; every control instant, so followers can tell
+        which segment each sample (t_c - period, t_c] belongs to without waiting."""
+        index, kind, t0, t1, axis, angle, rate = self.sequencer.segment(t_c * 1e-9)
         msg = wire.make(
             'aist_selfdiag_msgs/msg/ManeuverPhase',
-            header=wire.Header(stamp=wire.stamp(start_ns), frame_id='body'),
+            header=wire.Header(stamp=wire.stamp(t_c), frame_id='body'),
             phase=plan.phase, phase_index=plan.phase_index, segment=kind,
-            segment_index=index, t_end=float(min(t1, plan.t_end)),
-            axis_body=wire.vector3(axis), angle_rad=float(angle), rate_rad_s=float(rate))
+            segment_index=index, t_start=float(max(t0, plan.t_start)),
+            t_end=float(min(t1, plan.t_end)), axis_body=wire.vector3(axis),
+            angle_rad=float(angle), rate_rad_s=float(rate))
         self.pub_phase(msg)
 
 

@@ -39,8 +39,9 @@ class DynamicsNode(SimNode):
         self.seq = 0
         self.started = False
         self.pending: dict[int, np.ndarray] = {}
-        self.recorder_ns = 0
-        self.max_lag_ns = int(num(p, 'sim.recorder_max_lag_s') * 1e9)
+        self.followers = {n: 0 for n in graph.FOLLOWERS
+                          if n == 'recorder' or n in self.graph_nodes}
+        self.max_lag_ns = int(num(p, 'sim.follower_max_lag_s') * 1e9)
         self.status_every = max(1, int(round(num(p, 'sim.status_period_s') * 1e9
                                              / self.timing.control_ns)))
         self.periods = 0
@@ -49,8 +50,7 @@ class DynamicsNode(SimNode):
         self.pub_rate = self.publisher('/truth/angular_velocity')
         self.pub_h = self.publisher('/rw/momentum')
         self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque)
-        self.status_pub = self.create_publisher(SimStatus, graph.STATUS_TOPIC,
-                                                graph.CONTROL_QOS)
+        self.send_status('ready', 0, 0)
         self.create_subscription(SimStatus, graph.STATUS_TOPIC, self.on_status,
                                  graph.CONTROL_QOS)
         self._att = wire.make('geometry_msgs/msg/QuaternionStamped')
@@ -71,8 +71,8 @@ class DynamicsNode(SimNode):
         self.advance()
 
     def on_status(self, msg: SimStatus) -> None:
-        if msg.node == 'recorder':
-            self.recorder_ns = int(round(msg.sim_time * 1e9))
+        if msg.node in self.followers:
+            self.followers[msg.node] = int(round(msg.sim_time * 1e9))
             self.advance()
 
     def on_torque(self, msg: Vector3Stamped) -> None:
@@ -84,7 +84,7 @@ class DynamicsNode(SimNode):
     def advance(self) -> None:
         """Integrate every control period whose command has arrived, up to t_end."""
         while (self.started and self.t_ns < self.t_end_ns and self.t_ns in self.pending
-               and self.recorder_ns >= self.t_ns - self.max_lag_ns):
+               and min(self.followers.values()) >= self.t_ns - self.max_lag_ns):
             torque = self.pending.pop(self.t_ns)
             dt = self.timing.dt
             for _ in range(self.timing.steps_per_control):
@@ -94,9 +94,9 @@ class DynamicsNode(SimNode):
             self.publish_period_end()
             self.periods += 1
             if self.t_ns >= self.t_end_ns:
-                self.send_status('reached')
+                self.report_progress('reached')
             elif self.periods % self.status_every == 0:
-                self.send_status('running')
+                self.report_progress('running')
 
     def publish_truth(self, mean_rate: np.ndarray) -> None:
         stamp = wire.stamp(self.t_ns)
@@ -115,10 +115,8 @@ class DynamicsNode(SimNode):
         self._h.vector = wire.vector3(self.sim.params.wheel_axes @ self.sim.h)
         self.pub_h(self._h)
 
-    def send_status(self, state: str) -> None:
-        self.status_pub.publish(SimStatus(node='dynamics', seq=self.seq,
-                                          sim_time=self.t_ns * 1e-9, state=state,
-                                          steps=self.periods))
+    def report_progress(self, state: str) -> None:
+        self.send_status(state, self.seq, self.t_ns, self.periods)
 
 
 def main() -> None:

@@ -22,8 +22,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from aist_selfdiag import graph
 from aist_selfdiag.bag_types import typestore
+from aist_selfdiag.config import num
 from aist_selfdiag.sim_node import SimNode, ros_class, run_node
-from aist_selfdiag_msgs.msg import SimStatus
 
 STAMP = struct.Struct('<iI')
 
@@ -44,9 +44,9 @@ class RecorderNode(SimNode):
         self.writer = Writer(self.bag_path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         store = typestore()
-        self.status_pub = self.create_publisher(SimStatus, graph.STATUS_TOPIC,
-                                                graph.CONTROL_QOS)
+        self.send_status('ready', 0, 0)
         self.written = 0
+        self.status_ns = int(round(num(self.params, 'sim.follower_status_period_s') * 1e9))
         for t in graph.recorded_topics(self.graph_nodes):
             conn = self.writer.add_connection(t.name, t.msgtype, typestore=store,
                                               offered_qos_profiles=BAG_QOS)
@@ -68,9 +68,8 @@ class RecorderNode(SimNode):
             write(conn, t_ns, data)
             counts[name] += 1
             self.written += 1
-            if is_clock:
-                self.status_pub.publish(SimStatus(node='recorder', sim_time=t_ns * 1e-9,
-                                                  state='running', steps=self.written))
+            if is_clock and t_ns % self.status_ns == 0:
+                self.send_status('running', 0, t_ns, self.written)
 
         return on_raw
 

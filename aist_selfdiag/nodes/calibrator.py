@@ -1,0 +1,278 @@
+"""calibrator: the gyros calibrated against the star tracker, and the self-diagnosis.
+
+Runs both methods on the same data: the paper's (formulas 4-10, per maneuver segment) and
+the streaming least-squares estimator of all twelve parameters with 1-sigma. Publishes the
+corrected body rate on /fog/imu_calibrated (with the identity calibration until the
+orchestrator says "apply_calibration"), the estimates on /calibration/result, and a
+verdict per FOG channel on /diagnostics.
+
+Samples are processed strictly in stamp order (gyro, then segment start, then star
+tracker at equal stamps), and only once every earlier sample of every stream is known to
+have arrived, so the output never depends on arrival order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+from geometry_msgs.msg import QuaternionStamped
+from sensor_msgs.msg import Imu
+
+from aist_selfdiag import wire
+from aist_selfdiag.config import Timing, fog_params, num, star_tracker_params
+from aist_selfdiag.gyro_calibration import (
+    CalibrationEstimate,
+    LsqCalibrator,
+    PaperCalibrator,
+    identity_estimate,
+)
+from aist_selfdiag.self_diagnosis import LEVEL_NAMES, ChannelMonitor, DiagnosisThresholds
+from aist_selfdiag.sim_node import SimNode, run_node
+from aist_selfdiag.stamps import from_msg
+from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand
+
+DEG = math.pi / 180.0
+RAD2DEG = 180.0 / math.pi
+GYRO, SEGMENT, STAR = 0, 1, 2
+
+
+def thresholds(p: dict) -> DiagnosisThresholds:
+    """Self-diagnosis limits from the parameters."""
+    return DiagnosisThresholds(
+        mismatch_warn_rad_s=num(p, 'diagnosis.mismatch_warn_deg_s') * DEG,
+        mismatch_error_rad_s=num(p, 'diagnosis.mismatch_error_deg_s') * DEG,
+        noise_warn_ratio=num(p, 'diagnosis.noise_warn_ratio'),
+        noise_error_ratio=num(p, 'diagnosis.noise_error_ratio'),
+        min_segment_s=num(p, 'diagnosis.min_segment_s'))
+
+
+class CalibratorNode(SimNode):
+    """Wires the calibration estimators and the channel monitor to the sensor streams."""
+
+    def __init__(self) -> None:
+        super().__init__('calibrator')
+        p = self.params
+        self.timing = Timing(p)
+        fog = fog_params(p)
+        st = star_tracker_params(p)
+        self.nominal = fog.nominal_axes
+        self.dt = self.timing.dt
+        self.lsq = LsqCalibrator(fog.nominal_axes, fog.arw_rad_rt_s, fog.bias_instability_rad_s,
+                                 fog.bias_correlation_time_s, st.sigma_cross_rad,
+                                 st.sigma_about_rad, st.boresight_body)
+        self.paper = PaperCalibrator(fog.nominal_axes, fog.arw_rad_rt_s,
+                                     fog.bias_instability_rad_s, st.sigma_cross_rad,
+                                     st.sigma_about_rad, st.boresight_body)
+        self.sigma_datasheet = fog.arw_rad_rt_s * math.sqrt(fog.rate_hz)
+        self.monitor = ChannelMonitor(fog.nominal_axes, self.sigma_datasheet, thresholds(p))
+        self.applied: CalibrationEstimate = identity_estimate(fog.nominal_axes)
+        self.is_applied = False
+        self._set_output_covariance()
+        self.gyro: deque = deque()
+        self.star: deque = deque()
+        self.segments: deque = deque()
+        self.gyro_latest = -1
+        self.star_latest = -1
+        self.marker_ns = -1
+        self.marker_end_ns = -1
+        self.segment_key: tuple[int, int] | None = None
+        self.done_gyro_ns = 0
+        self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
+        self.diag_ns = int(round(num(p, 'calibrator.diagnostics_period_s') * 1e9))
+        self.status_ns = int(round(num(p, 'sim.follower_status_period_s') * 1e9))
+        self.checkpoints: list[tuple[int, int, str]] = []  # (t_ns, seq, command)
+        self.pub_imu = self.publisher('/fog/imu_calibrated')
+        self.pub_result = self.publisher('/calibration/result')
+        self.pub_diag = self.publisher('/diagnostics')
+        self.send_status('ready', 0, 0)
+        self.subscribe('/maneuver/phase', ManeuverPhase, self.on_phase)
+        self.subscribe('/fog/imu', Imu, self.on_imu)
+        self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star)
+        self.imu_msg = wire.make('sensor_msgs/msg/Imu')
+        self.imu_msg.header.frame_id = 'body'
+        self.imu_msg.orientation_covariance[0] = -1.0
+        self.imu_msg.linear_acceleration_covariance[0] = -1.0
+
+    def _set_output_covariance(self) -> None:
+        g_inv = np.linalg.inv(self.applied.measurement_matrix)
+        self.out_cov = (g_inv @ np.diag(self.sigma_datasheet ** 2) @ g_inv.T).reshape(-1)
+
+    # --- inputs -----------------------------------------------------------------------
+    def on_imu(self, msg: Imu) -> None:
+        t = from_msg(msg.header.stamp)
+        w = msg.angular_velocity
+        self.gyro.append((t, np.array((w.x, w.y, w.z))))
+        self.gyro_latest = t
+        self.process()
+
+    def on_star(self, msg: QuaternionStamped) -> None:
+        t = from_msg(msg.header.stamp)
+        q = msg.quaternion
+        self.star.append((t, np.array((q.x, q.y, q.z, q.w))))
+        self.star_latest = t
+        self.process()
+
+    def on_phase(self, msg: ManeuverPhase) -> None:
+        key = (msg.phase_index, msg.segment_index)
+        if key != self.segment_key:
+            self.segment_key = key
+            a = msg.axis_body
+            self.segments.append((int(round(msg.t_start * 1e9)), msg.segment,
+                                  np.array((a.x, a.y, a.z)), msg.t_end))
+        self.marker_ns = from_msg(msg.header.stamp)
+        self.marker_end_ns = max(self.marker_ns, int(round(msg.t_end * 1e9)))
+        self.process()
+
+    def on_command(self, cmd: SimCommand) -> None:
+        if cmd.command in ('apply_calibration', 'sync'):
+            t = int(round(cmd.t_end * 1e9))
+            self.checkpoints.append((t, cmd.seq, cmd.command))
+            self.checkpoints.sort()
+            self.fire_checkpoints()
+
+    # --- ordering -----------------------------------------------------------------------
+    def _ready(self, t: int, kind: int) -> bool:
+        if kind == GYRO:
+            return (self.star_latest >= self.timing.last_st_stamp(t - 1)
+                    and t <= self.marker_end_ns)
+        if kind == SEGMENT:
+            return self.gyro_latest >= t - t % self.timing.step_ns
+        return self.gyro_latest >= t and (t < self.marker_end_ns or self.marker_ns >= t)
+
+    def process(self) -> None:
+        while True:
+            heads = []
+            if self.gyro:
+                heads.append((self.gyro[0][0], GYRO))
+            if self.segments:
+                heads.append((self.segments[0][0], SEGMENT))
+            if self.star:
+                heads.append((self.star[0][0], STAR))
+            if not heads:
+                return
+            t, kind = min(heads)
+            if not self._ready(t, kind):
+                return
+            if kind == GYRO:
+                self.handle_gyro(*self.gyro.popleft())
+            elif kind == SEGMENT:
+                self.handle_segment(*self.segments.popleft())
+            else:
+                self.handle_star(*self.star.popleft())
+
+    def handle_gyro(self, t: int, reading: np.ndarray) -> None:
+        self.lsq.add_gyro(t, reading, self.dt)
+        self.paper.add_gyro(t, reading, self.dt)
+        body = self.applied.correct(reading)
+        self.monitor.add_gyro(t, body, self.dt)
+        m = self.imu_msg
+        m.header.stamp = wire.stamp(t)
+        m.angular_velocity = wire.vector3(body)
+        m.angular_velocity_covariance = self.out_cov
+        self.pub_imu(m)
+        self.done_gyro_ns = t
+        if t % self.diag_ns == 0:
+            self.publish_diagnostics(t)
+        if t % self.result_ns == 0:
+            self.publish_results(t)
+        if t % self.status_ns == 0:
+            self.send_status('running', 0, t)
+        self.fire_checkpoints()
+
+    def handle_segment(self, t0: int, kind: str, axis: np.ndarray, t_end: float) -> None:
+        self.paper.add_segment(kind, t0 * 1e-9, t_end, axis)
+        self.monitor.begin_segment(kind, t0)
+
+    def handle_star(self, t: int, q: np.ndarray) -> None:
+        self.lsq.add_star_tracker(t, q)
+        self.paper.add_star_tracker(t, q)
+        n = float(np.linalg.norm(q))
+        if abs(n - 1.0) < 1e-3:
+            self.monitor.add_star_tracker(t, q / n)
+
+    def fire_checkpoints(self) -> None:
+        while self.checkpoints and self.checkpoints[0][0] <= self.done_gyro_ns:
+            t, seq, command = self.checkpoints.pop(0)
+            if command == 'apply_calibration':
+                self.applied = self.lsq.estimate()
+                self.is_applied = True
+                self._set_output_covariance()
+                self.publish_results(t)
+                self.monitor.reset()
+                self.publish_diagnostics(t)
+                self.send_status('applied', seq, t)
+            else:
+                self.monitor.finish()
+                self.publish_results(t)
+                self.publish_diagnostics(t)
+                self.send_status('synced', seq, t)
+
+    # --- outputs ------------------------------------------------------------------------
+    def publish_results(self, t: int) -> None:
+        for est, applied in ((self.paper.estimate(), False),
+                             (self.lsq.estimate(), self.is_applied)):
+            self.pub_result(result_message(est, t, 'live', applied))
+
+    def publish_diagnostics(self, t: int) -> None:
+        lsq = self.lsq.estimate()
+        statuses = []
+        for i, ch in enumerate(self.monitor.status()):
+            values = {
+                'mismatch_deg_s': ch.mismatch_rad_s * RAD2DEG,
+                'last_mismatch_deg_s': ch.last_mismatch_rad_s * RAD2DEG,
+                'noise_sigma_deg_s': ch.noise_sigma_rad_s * RAD2DEG,
+                'datasheet_sigma_deg_s': self.sigma_datasheet[i] * RAD2DEG,
+                'segments': ch.segments,
+                'scale_factor_error_ppm': lsq.scale_factor_error[i] * 1e6,
+                'bias_deg_h': lsq.bias_rad_s[i] * RAD2DEG * 3600.0,
+                'alpha_arcsec': lsq.misalignment_rad[i, 0] * RAD2DEG * 3600.0,
+                'beta_arcsec': lsq.misalignment_rad[i, 1] * RAD2DEG * 3600.0,
+                'calibration_applied': self.is_applied,
+            }
+            statuses.append(wire.make(
+                'diagnostic_msgs/msg/DiagnosticStatus', level=ch.level,
+                name=f'fog/channel_{i + 1}', message=f'{LEVEL_NAMES[ch.level]}: {ch.message}',
+                hardware_id=f'FOG{i + 1}',
+                values=[wire.make('diagnostic_msgs/msg/KeyValue', key=k, value=_fmt(v))
+                        for k, v in values.items()]))
+        msg = wire.make('diagnostic_msgs/msg/DiagnosticArray',
+                        header=wire.Header(stamp=wire.stamp(t), frame_id='fog'),
+                        status=statuses)
+        self.pub_diag(msg)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if isinstance(v, int):
+        return str(v)
+    return f'{v:.6g}'
+
+
+def result_message(est: CalibrationEstimate, t: int, source: str, applied: bool):
+    """/calibration/result from an estimate."""
+    return wire.make(
+        'aist_selfdiag_msgs/msg/CalibrationResult',
+        header=wire.Header(stamp=wire.stamp(t), frame_id='fog'),
+        method=est.method, source=source, samples=int(est.samples),
+        intervals=int(est.intervals),
+        scale_factor_error=np.asarray(est.scale_factor_error, float),
+        scale_factor_k=np.asarray(est.scale_factor_k, float),
+        bias_rad_s=np.asarray(est.bias_rad_s, float),
+        misalignment_rad=np.asarray(est.misalignment_rad, float).reshape(-1),
+        axes_body=np.asarray(est.axes_body, float).reshape(-1),
+        measurement_matrix=np.asarray(est.measurement_matrix, float).reshape(-1),
+        sigma_scale_factor_error=np.asarray(est.sigma_scale_factor_error, float),
+        sigma_bias_rad_s=np.asarray(est.sigma_bias_rad_s, float),
+        sigma_misalignment_rad=np.asarray(est.sigma_misalignment_rad, float).reshape(-1),
+        applied=applied)
+
+
+def main() -> None:
+    run_node(CalibratorNode)
+
+
+if __name__ == '__main__':
+    main()

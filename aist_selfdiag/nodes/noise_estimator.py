@@ -1,0 +1,203 @@
+"""noise_estimator: the gyro noise estimated (formula (11)) and removed from the body rate.
+
+The calibrated body rate goes through a Kalman filter whose process model is Euler's
+equations with the known inertia, wheel torques and wheel momentum, and the gravity-
+gradient torque modelled from the star-tracker attitude and the orbit; its measurement
+variance comes from formula (11) applied to the residual the filter removes. Publishes
+/fog/rate_filtered (the mean rate over each sample interval, like the input) and
+/noise/estimate.
+
+A sample of (t - dt, t] is filtered only once the wheel command and momentum of the
+control period holding it have arrived, so the result does not depend on arrival order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
+from sensor_msgs.msg import Imu
+
+from aist_selfdiag import wire
+from aist_selfdiag.config import Timing, fog_params, num, spacecraft_params, vec
+from aist_selfdiag.noise_estimation import (
+    RateKalmanFilter,
+    RecursiveMoments,
+    gravity_gradient_model,
+)
+from aist_selfdiag.sim_node import SimNode, run_node
+from aist_selfdiag.spacecraft_dynamics import CircularOrbit
+from aist_selfdiag.stamps import from_msg
+from aist_selfdiag_msgs.msg import CalibrationResult, SimCommand
+
+MIN_SAMPLES_FOR_VARIANCE = 100
+
+
+class NoiseEstimatorNode(SimNode):
+    """Wires formula (11) and the rate filter between the calibrated and filtered rates."""
+
+    def __init__(self) -> None:
+        super().__init__('noise_estimator')
+        p = self.params
+        self.timing = Timing(p)
+        fog = fog_params(p)
+        self.dt = self.timing.dt
+        self.datasheet_var = (fog.arw_rad_rt_s ** 2) * fog.rate_hz
+        self.inertia = vec(p, 'spacecraft.inertia', 9).reshape(3, 3)
+        self.filter = RateKalmanFilter(self.inertia, self.datasheet_var)
+        sc = spacecraft_params(p)
+        self.orbit = CircularOrbit(sc.orbit_altitude_m, sc.orbit_inclination_rad,
+                                   sc.orbit_raan_rad, sc.orbit_arg_lat0_rad)
+        self.gravity_gradient = sc.gravity_gradient
+        self.attitude: np.ndarray | None = None
+        self.star: deque = deque()
+        self.star_latest = -1
+        self.moments = RecursiveMoments()
+        self.samples: deque = deque()
+        self.torque: dict[int, np.ndarray] = {}
+        self.momentum: dict[int, np.ndarray] = {0: vec(p, 'wheels.initial_momentum_nms', 3)}
+        self.apply_ns: list[int] = []
+        self.applied: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.calibration = (fog.nominal_axes.copy(), np.zeros(3))  # identity: M, b
+        self.checkpoints: list[tuple[int, int]] = []
+        self.done_ns = 0
+        self.estimate_ns = int(round(num(p, 'noise.estimate_period_s') * 1e9))
+        self.status_ns = int(round(num(p, 'sim.follower_status_period_s') * 1e9))
+        self.pub_rate = self.publisher('/fog/rate_filtered')
+        self.pub_noise = self.publisher('/noise/estimate')
+        self.send_status('ready', 0, 0)
+        self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque)
+        self.subscribe('/rw/momentum', Vector3Stamped, self.on_momentum)
+        self.subscribe('/fog/imu_calibrated', Imu, self.on_rate)
+        self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star)
+        self.subscribe('/calibration/result', CalibrationResult, self.on_calibration)
+        self.msg = wire.make('sensor_msgs/msg/Imu')
+        self.msg.header.frame_id = 'body'
+        self.msg.orientation_covariance[0] = -1.0
+        self.msg.linear_acceleration_covariance[0] = -1.0
+
+    def on_torque(self, msg: Vector3Stamped) -> None:
+        v = msg.vector
+        self.torque[from_msg(msg.header.stamp)] = np.array((v.x, v.y, v.z))
+        self.process()
+
+    def on_momentum(self, msg: Vector3Stamped) -> None:
+        v = msg.vector
+        self.momentum[from_msg(msg.header.stamp)] = np.array((v.x, v.y, v.z))
+        self.process()
+
+    def on_star(self, msg: QuaternionStamped) -> None:
+        q = msg.quaternion
+        self.star.append((from_msg(msg.header.stamp), np.array((q.x, q.y, q.z, q.w))))
+        self.star_latest = from_msg(msg.header.stamp)
+        self.process()
+
+    def on_calibration(self, msg: CalibrationResult) -> None:
+        if msg.applied and msg.method == 'lsq':
+            t = from_msg(msg.header.stamp)
+            self.applied.setdefault(t, (np.asarray(msg.measurement_matrix).reshape(3, 3),
+                                        np.asarray(msg.bias_rad_s, dtype=float)))
+            self.process()
+
+    def on_rate(self, msg: Imu) -> None:
+        w = msg.angular_velocity
+        self.samples.append((from_msg(msg.header.stamp), np.array((w.x, w.y, w.z))))
+        self.process()
+
+    def on_command(self, cmd: SimCommand) -> None:
+        t = int(round(cmd.t_end * 1e9))
+        if cmd.command == 'apply_calibration':
+            self.apply_ns.append(t)
+        elif cmd.command == 'sync':
+            self.checkpoints.append((t, cmd.seq))
+            self.fire_checkpoints()
+
+    def process(self) -> None:
+        ctrl = self.timing.control_ns
+        while self.samples:
+            t, z = self.samples[0]
+            t_c = ((t - 1) // ctrl) * ctrl
+            t0 = t - self.timing.step_ns
+            if (t_c not in self.torque or t_c not in self.momentum
+                    or self.star_latest < self.timing.last_st_stamp(t0)):
+                return
+            if self.apply_ns and t > self.apply_ns[0] and self.apply_ns[0] not in self.applied:
+                return
+            while self.star and self.star[0][0] <= t0:
+                _, q = self.star.popleft()
+                n = float(np.linalg.norm(q))
+                if abs(n - 1.0) < 1e-3:
+                    self.attitude = q / n
+            self.samples.popleft()
+            self.filter_sample(t, z, t_c)
+
+    def filter_sample(self, t: int, z: np.ndarray, t_c: int) -> None:
+        if self.apply_ns and t > self.apply_ns[0]:
+            self.switch_calibration(self.applied[self.apply_ns.pop(0)])
+        tau = self.torque[t_c]
+        h = self.momentum[t_c] + tau * ((t - self.timing.step_ns - t_c) * 1e-9)
+        external = None
+        if self.gravity_gradient and self.attitude is not None:
+            external = gravity_gradient_model(self.inertia, self.attitude, self.orbit,
+                                              (t - self.timing.step_ns / 2) * 1e-9)
+        rate, sigma = self.filter.step(z, self.dt, tau, h, external)
+        self.moments.update(z - rate)
+        if self.moments.n >= MIN_SAMPLES_FOR_VARIANCE:
+            var = self.moments.variance
+            if np.all(var > 0):
+                self.filter.set_measurement_variance(var)
+        m = self.msg
+        m.header.stamp = wire.stamp(t)
+        m.angular_velocity = wire.vector3(rate)
+        m.angular_velocity_covariance = np.diag(sigma ** 2).reshape(-1)
+        self.pub_rate(m)
+        self.done_ns = t
+        ctrl = self.timing.control_ns
+        if t % ctrl == 0:
+            self.torque.pop(t - ctrl, None)
+            self.momentum.pop(t - ctrl, None)
+        if t % self.estimate_ns == 0:
+            self.publish_estimate(t)
+        if t % self.status_ns == 0:
+            self.send_status('running', 0, t)
+        self.fire_checkpoints()
+
+    def switch_calibration(self, new: tuple[np.ndarray, np.ndarray]) -> None:
+        """The input's calibration changes: start the rate estimate again from the new data.
+
+        Before, the filter ran on rates with the old calibration's errors, which its
+        disturbance-torque state partly absorbed; both are reset (the torque's covariance
+        is kept), and formula (11) starts again on the new residuals.
+        """
+        self.filter.restart_rate()
+        self.filter.x[3:] = 0.0
+        self.calibration = new
+        self.moments = RecursiveMoments()
+
+    def fire_checkpoints(self) -> None:
+        self.checkpoints.sort()
+        while self.checkpoints and self.checkpoints[0][0] <= self.done_ns:
+            t, seq = self.checkpoints.pop(0)
+            self.publish_estimate(t)
+            self.send_status('synced', seq, t)
+
+    def publish_estimate(self, t: int) -> None:
+        m = self.moments
+        var = m.variance if m.n else np.full(3, math.nan)
+        self.pub_noise(wire.make(
+            'aist_selfdiag_msgs/msg/NoiseEstimate',
+            header=wire.Header(stamp=wire.stamp(t), frame_id='body'), samples=int(m.n),
+            mean_rad_s=np.asarray(m.mean if m.n else np.full(3, math.nan), float),
+            variance_rad2_s2=np.asarray(var, float),
+            sigma_rad_s=np.sqrt(np.asarray(var, float))))
+
+
+
+def main() -> None:
+    run_node(NoiseEstimatorNode)
+
+
+if __name__ == '__main__':
+    main()
