@@ -397,11 +397,14 @@ def main(argv: list[str] | None = None) -> int:
     if code != EXIT_OK:
         print(f'run_all.py: {message}', file=sys.stderr)
         return code
-    from aist_selfdiag.report import build_report, print_table, public
+    from aist_selfdiag.figures import make_figures
+    from aist_selfdiag.report import build_report, markdown, print_table, public
 
     report = build_report(run.bag, run.params, run.scenario, wall_time_s=wall,
                           counts=counts, phases=run.phase_log, verdicts=run.verdicts)
     (run.out / 'report.json').write_text(json.dumps(public(report), indent=2))
+    figures = make_figures(report, run.out / 'figures')
+    (run.out / 'report.md').write_text(markdown(report, figures, run.out))
     print_table(report, run.out)
     return EXIT_OK
 

@@ -156,12 +156,18 @@ def noise_summary(streams: Streams, noise_msgs: list, params: dict[str, Any],
         out['samples'] = int(last.samples)
     hold = _longest_hold(streams.phases)
     t_fog, reading = streams.get('/fog/imu')
-    if hold is not None and t_fog.size:
-        t = t_fog * 1e-9
+    t_true, w_true = streams.get('/truth/angular_velocity')
+    if hold is not None and t_fog.size and t_true.size:
+        ia, ib = align(t_fog, t_true)
+        t = t_fog[ia] * 1e-9
         sel = (t > hold[0]) & (t <= hold[1])
         if sel.sum() > 1000:
+            # The instrument's own error: reading minus the nominal projection of the true
+            # rate, so the spacecraft's residual motion does not enter the Allan deviation.
+            nominal = vec(params, 'fog.nominal_axes', 9).reshape(3, 3)
+            error = reading[ia][sel] - w_true[ib][sel] @ nominal.T
             rate_hz = float(params['fog.rate_hz'])
-            allan = allan_summary(reading[sel], rate_hz)
+            allan = allan_summary(error, rate_hz)
             out['allan_window_s'] = list(hold)
             out['arw_deg_rt_h'] = [_clean(x) for x in np.asarray(allan['arw_deg_rt_h'])]
             out['bias_instability_deg_h'] = [
@@ -272,3 +278,44 @@ def print_table(report: dict[str, Any], out: Path) -> None:
     print(table(report))
     print(f"\nmessages recorded: {total} on {len(report['messages'])} topics"
           f'\noutput: {out}/ (bag/, report.json, report.md, figures/)')
+
+
+def markdown(report: dict[str, Any], figures: list[Path], out: Path) -> str:
+    """report.md: the table, the estimates against truth, the noise, the figures."""
+    lines = [f"# aist_selfdiag run: scenario {report['scenario']}, seed {report['seed']}", '',
+             '```', table(report), '```', '']
+    noise = report.get('noise', {})
+    if noise:
+        lines += ['## Noise', '']
+        rows = [('formula (11) sigma (deg/s)', noise.get('sigma_rad_s'), RAD2DEG),
+                ('Allan ARW (deg/√h)', noise.get('arw_deg_rt_h'), 1.0),
+                ('Allan bias instability (deg/h)', noise.get('bias_instability_deg_h'), 1.0)]
+        lines += ['| quantity | X | Y | Z |', '| --- | --- | --- | --- |']
+        for label, vals, k in rows:
+            if vals:
+                lines.append(f'| {label} | ' + ' | '.join(
+                    f'{v * k:.3g}' if v is not None else '-' for v in vals) + ' |')
+        if noise.get('allan_window_s'):
+            w = noise['allan_window_s']
+            lines += ['', f'Allan deviation over the raw gyro in the hold {w[0]:.0f}–{w[1]:.0f} s.']
+        lines.append('')
+    errs = report.get('calibration_errors', {})
+    if errs:
+        lines += ['## Estimates against truth (|error| / reported 1σ)', '',
+                  '| method | parameter | X | Y | Z |', '| --- | --- | --- | --- | --- |']
+        for method, e in errs.items():
+            for key in ('scale_factor_error', 'bias_rad_s'):
+                r = e[key]['error_over_sigma']
+                lines.append(f'| {method} | {key} | ' + ' | '.join(
+                    f'{v:.2f}' if v is not None else '-' for v in r) + ' |')
+            r = e['misalignment_rad']['error_over_sigma']
+            for j, ang in enumerate(('alpha', 'beta')):
+                lines.append(f'| {method} | {ang} | ' + ' | '.join(
+                    f'{row[j]:.2f}' if row[j] is not None else '-' for row in r) + ' |')
+        lines.append('')
+    if figures:
+        lines += ['## Figures', '']
+        for f in figures:
+            lines.append(f'![{f.stem}]({f.relative_to(out).as_posix()})')
+        lines.append('')
+    return '\n'.join(lines)

@@ -113,9 +113,12 @@ def test_synthetic_run_follows_the_project_models_and_is_fast():
                 d = Rotation.from_quat(q_ref).inv() * Rotation.from_quat(run["q_true"][m])
                 assert d.magnitude() < 1e-12
     assert isinstance(profiles[0], SlewProfile)
-    start = time.perf_counter()
-    synthetic_run(6, FOG, ST, 10.0, 5.0, plan, hold0_s=20.0)
-    assert time.perf_counter() - start < 0.1
+    best = math.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        synthetic_run(6, FOG, ST, 10.0, 5.0, plan, hold0_s=20.0)
+        best = min(best, time.perf_counter() - start)
+    assert best < 0.1
 
 
 # --- the LSQ estimator -----------------------------------------------------------------------

@@ -68,6 +68,8 @@
     # --- calibrator and self-diagnosis ---------------------------------------------------
     # The calibrator assumes the datasheet noise of the FOGs and star tracker above.
     calibrator.result_period_s: 50.0          # /calibration/result while estimating
+    calibrator.track_after_apply: true        # once applied, refresh the estimate in use
+                                              # every result period (follows bias wander)
     calibrator.diagnostics_period_s: 10.0     # /diagnostics
     calibrator.segment_history_s: 600.0       # how far back a segment may start
     diagnosis.mismatch_warn_deg_s: 3.0e-4     # |segment mismatch| of a channel for WARN

@@ -3,8 +3,9 @@
 Runs both methods on the same data: the paper's (formulas 4-10, per maneuver segment) and
 the streaming least-squares estimator of all twelve parameters with 1-sigma. Publishes the
 corrected body rate on /fog/imu_calibrated (with the identity calibration until the
-orchestrator says "apply_calibration"), the estimates on /calibration/result, and a
-verdict per FOG channel on /diagnostics.
+orchestrator says "apply_calibration"; after that the estimate in use is refreshed at
+every result period, so the bias's slow wander is followed), the estimates on
+/calibration/result, and a verdict per FOG channel on /diagnostics.
 
 Samples are processed strictly in stamp order (gyro, then segment start, then star
 tracker at equal stamps), and only once every earlier sample of every stream is known to
@@ -80,6 +81,7 @@ class CalibratorNode(SimNode):
         self.segment_key: tuple[int, int] | None = None
         self.done_gyro_ns = 0
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
+        self.tracking = bool(p.get('calibrator.track_after_apply', True))
         self.diag_ns = int(round(num(p, 'calibrator.diagnostics_period_s') * 1e9))
         self.status_ns = int(round(num(p, 'sim.follower_status_period_s') * 1e9))
         self.checkpoints: list[tuple[int, int, str]] = []  # (t_ns, seq, command)
@@ -176,6 +178,8 @@ class CalibratorNode(SimNode):
         if t % self.diag_ns == 0:
             self.publish_diagnostics(t)
         if t % self.result_ns == 0:
+            if self.is_applied and self.tracking:
+                self.apply(self.lsq.estimate())
             self.publish_results(t)
         if t % self.status_ns == 0:
             self.send_status('running', 0, t)
@@ -196,9 +200,8 @@ class CalibratorNode(SimNode):
         while self.checkpoints and self.checkpoints[0][0] <= self.done_gyro_ns:
             t, seq, command = self.checkpoints.pop(0)
             if command == 'apply_calibration':
-                self.applied = self.lsq.estimate()
                 self.is_applied = True
-                self._set_output_covariance()
+                self.apply(self.lsq.estimate())
                 self.publish_results(t)
                 self.monitor.reset()
                 self.publish_diagnostics(t)
@@ -208,6 +211,11 @@ class CalibratorNode(SimNode):
                 self.publish_results(t)
                 self.publish_diagnostics(t)
                 self.send_status('synced', seq, t)
+
+    def apply(self, estimate: CalibrationEstimate) -> None:
+        """Correct the following samples with this estimate."""
+        self.applied = estimate
+        self._set_output_covariance()
 
     # --- outputs ------------------------------------------------------------------------
     def publish_results(self, t: int) -> None:

@@ -58,9 +58,12 @@ class NoiseEstimatorNode(SimNode):
         self.samples: deque = deque()
         self.torque: dict[int, np.ndarray] = {}
         self.momentum: dict[int, np.ndarray] = {0: vec(p, 'wheels.initial_momentum_nms', 3)}
-        self.apply_ns: list[int] = []
+        self.apply_ns: list[int] = []  # calibration switches still ahead, in order
+        self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
+        self.tracking = bool(p.get('calibrator.track_after_apply', True))
         self.applied: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.calibration = (fog.nominal_axes.copy(), np.zeros(3))  # identity: M, b
+        self.first_switch = True
         self.checkpoints: list[tuple[int, int]] = []
         self.done_ns = 0
         self.estimate_ns = int(round(num(p, 'noise.estimate_period_s') * 1e9))
@@ -135,7 +138,8 @@ class NoiseEstimatorNode(SimNode):
 
     def filter_sample(self, t: int, z: np.ndarray, t_c: int) -> None:
         if self.apply_ns and t > self.apply_ns[0]:
-            self.switch_calibration(self.applied[self.apply_ns.pop(0)])
+            t_switch = self.apply_ns.pop(0)
+            self.switch_calibration(t_switch, self.applied.pop(t_switch))
         tau = self.torque[t_c]
         h = self.momentum[t_c] + tau * ((t - self.timing.step_ns - t_c) * 1e-9)
         external = None
@@ -164,17 +168,28 @@ class NoiseEstimatorNode(SimNode):
             self.send_status('running', 0, t)
         self.fire_checkpoints()
 
-    def switch_calibration(self, new: tuple[np.ndarray, np.ndarray]) -> None:
-        """The input's calibration changes: start the rate estimate again from the new data.
+    def switch_calibration(self, t: int, new: tuple[np.ndarray, np.ndarray]) -> None:
+        """The input's calibration changes after t.
 
-        Before, the filter ran on rates with the old calibration's errors, which its
-        disturbance-torque state partly absorbed; both are reset (the torque's covariance
-        is kept), and formula (11) starts again on the new residuals.
+        The first switch (identity to estimate): the filter ran on rates with the old
+        calibration's errors, which its disturbance-torque state partly absorbed, so both
+        restart (the torque's covariance is kept) and formula (11) starts again. Later
+        refreshes are small: the same reading r = M_old w_old + b_old = M_new w_new + b_new,
+        so the rate estimate is mapped through the change.
         """
-        self.filter.restart_rate()
-        self.filter.x[3:] = 0.0
+        m_old, b_old = self.calibration
+        m_new, b_new = new
+        if self.first_switch:
+            self.first_switch = False
+            self.filter.restart_rate()
+            self.filter.x[3:] = 0.0
+            self.moments = RecursiveMoments()
+        else:
+            w_old = self.filter.x[:3].copy()
+            self.filter.x[:3] = np.linalg.solve(m_new, m_old @ w_old + b_old - b_new)
         self.calibration = new
-        self.moments = RecursiveMoments()
+        if self.tracking:
+            self.apply_ns.append((t // self.result_ns + 1) * self.result_ns)
 
     def fire_checkpoints(self) -> None:
         self.checkpoints.sort()

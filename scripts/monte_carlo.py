@@ -1,0 +1,12 @@
+#!/usr/bin/env python3
+"""N seeds of a scenario: the spread of each estimate against its reported sigma."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from aist_selfdiag.monte_carlo import main  # noqa: E402
+
+if __name__ == '__main__':
+    sys.exit(main())
