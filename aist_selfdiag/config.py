@@ -199,7 +199,7 @@ class Timing:
                     f'FOG sample period ({self.step_ns / 1e9:g} s)')
         self.steps_per_control = self.control_ns // self.step_ns
         self.steps_per_st = self.st_ns // self.step_ns
-        self.dt = self.step_ns * 1e-9
+        self.dt = self.step_ns / 1e9  # the double nearest the period, as (t1 - t0) / 1e9
 
     def last_st_stamp(self, t_ns: int) -> int:
         """The latest star-tracker sample time at or before t_ns."""

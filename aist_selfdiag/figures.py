@@ -330,7 +330,10 @@ def _mismatch_panels(report: dict[str, Any], err: Series, title: str, path: Path
         ax.text(0.01, 0.04, text, transform=ax.transAxes, ha='left', va='bottom',
                 fontsize=8, bbox={'facecolor': 'white', 'alpha': 0.8, 'lw': 0})
         ax.set_ylabel(f'Δω{AXES[i]} (deg/s)')
-        ax.margins(y=0.12)
+        # Scale to the bulk of the data (a start-up transient would flatten the rest).
+        lo, hi = np.percentile(e[:, i], [0.1, 99.9]) if len(e) else (0.0, 0.0)
+        pad = 0.25 * max(hi - lo, 1e-12)
+        ax.set_ylim(lo - pad, hi + pad)
         _sci(ax)
         ax.grid(alpha=0.3)
     axes[-1].set(xlabel='time (s)', xlim=(t0, t1))

@@ -217,42 +217,32 @@ def table(report: dict[str, Any]) -> str:
         f"{report['sim_time_s']:.0f} sim s in {report['wall_time_s']:.1f} wall s, "
         f"real-time factor {rtf:.0f}x" if rtf else '',
         '',
-        f"{'mismatch (deg/s)':<28}{'X':>11}{'Y':>11}{'Z':>11}   window (s)",
+        f"{'mismatch (deg/s)':<32}{'X':>11}{'Y':>11}{'Z':>11}   window (s)",
     ]
     for stage, st in report['mismatch_deg_s'].items():
         w = st['window_s']
         for label, key in (('rms', 'rms'), ('max |.|', 'max_abs'),
                            ('turn |mean| max', 'turn_mean_abs_max')):
             vals = ''.join(f'{v:11.2e}' if v is not None else f"{'-':>11}" for v in st[key])
-            lines.append(f"{stage + ' ' + label:<28}{vals}   {w[0]:.0f}-{w[1]:.0f}")
+            lines.append(f"{stage + ' ' + label:<32}{vals}   {w[0]:.0f}-{w[1]:.0f}")
     cal = report.get('calibration', {})
     truth = report['truth']
     if cal:
-        lines += ['', f"{'estimate':<28}{'X':>11}{'Y':>11}{'Z':>11}"]
-        rows = [('scale factor error (ppm)', 'scale_factor_error', 1e6),
-                ('bias (deg/h)', 'bias_rad_s', RAD2DEG * 3600.0)]
-        for label, key, k in rows:
-            lines.append(f"{'truth ' + label:<28}" + ''.join(f'{v * k:11.1f}'
-                                                             for v in truth[key]))
+        lines += ['', f"{'estimate (±1σ)':<32}{'X':>17}{'Y':>17}{'Z':>17}"]
+        k_angle = RAD2DEG * 3600.0
+        rows = [('scale factor error (ppm)', 'scale_factor_error', 1e6, None),
+                ('bias (deg/h)', 'bias_rad_s', RAD2DEG * 3600.0, None),
+                ('alpha (arcsec)', 'misalignment_rad', k_angle, 0),
+                ('beta (arcsec)', 'misalignment_rad', k_angle, 1)]
+        for label, key, k, col in rows:
+            pick = (lambda v: v) if col is None else (lambda v, c=col: [r[c] for r in v])
+            lines.append(f"{'truth ' + label:<32}" + ''.join(
+                f'{v * k:17.2f}' for v in pick(truth[key])))
             for method in ('paper', 'lsq'):
-                if method not in cal:
-                    continue
-                est = cal[method][key]
-                sig = cal[method]['sigma'][key]
-                lines.append(f"{method + ' ' + label:<28}" + ''.join(
-                    _pm(e, s, k) for e, s in zip(est, sig)))
-        for j, ang in enumerate(('alpha', 'beta')):
-            label = f'{ang} (arcsec)'
-            k = RAD2DEG * 3600.0
-            lines.append(f"{'truth ' + label:<28}" + ''.join(
-                f'{row[j] * k:11.1f}' for row in truth['misalignment_rad']))
-            for method in ('paper', 'lsq'):
-                if method not in cal:
-                    continue
-                est = cal[method]['misalignment_rad']
-                sig = cal[method]['sigma']['misalignment_rad']
-                lines.append(f"{method + ' ' + label:<28}" + ''.join(
-                    _pm(e[j], s[j], k) for e, s in zip(est, sig)))
+                if method in cal:
+                    est, sig = pick(cal[method][key]), pick(cal[method]['sigma'][key])
+                    lines.append(f"{method + ' ' + label:<32}" + ''.join(
+                        _pm(e, s_, k) for e, s_ in zip(est, sig)))
     diag = report.get('diagnostics', {})
     if 'level_names' in diag:
         before = diag.get('levels_before_calibration')
@@ -266,10 +256,10 @@ def table(report: dict[str, Any]) -> str:
 
 def _pm(e, s, k) -> str:
     if e is None:
-        return f"{'-':>11}"
+        return f"{'-':>17}"
     if s is None:
-        return f'{e * k:11.1f}'
-    return f'{e * k:6.1f}±{s * k:<4.1f}'[:11].rjust(11)
+        return f'{e * k:17.2f}'
+    return f'{e * k:10.2f} ±{s * k:5.2f}'.rjust(17)
 
 
 def print_table(report: dict[str, Any], out: Path) -> None:
