@@ -402,6 +402,12 @@ def main(argv: list[str] | None = None) -> int:
 
     report = build_report(run.bag, run.params, run.scenario, wall_time_s=wall,
                           counts=counts, phases=run.phase_log, verdicts=run.verdicts)
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    report['processes'] = {p.name: p.usage for p in run.procs}
+    report['processes']['orchestrator'] = {'cpu_s': own.ru_utime + own.ru_stime,
+                                           'max_rss_mb': own.ru_maxrss / 1024.0}
     (run.out / 'report.json').write_text(json.dumps(public(report), indent=2))
     figures = make_figures(report, run.out / 'figures')
     (run.out / 'report.md').write_text(markdown(report, figures, run.out))

@@ -60,8 +60,31 @@ class NodeProcess:
                                      stdin=subprocess.DEVNULL, env=env)
         self.pid = self.proc.pid
 
+        self.usage: dict[str, float] | None = None
+
     def poll(self) -> int | None:
-        return self.proc.poll()
+        """Exit code once the process has ended (reaped with its resource usage)."""
+        if self.proc.returncode is not None:
+            return self.proc.returncode
+        try:
+            pid, status, ru = os.wait4(self.pid, os.WNOHANG)
+        except ChildProcessError:
+            return self.proc.poll()
+        if pid == 0:
+            return None
+        self.proc.returncode = os.waitstatus_to_exitcode(status)
+        self.usage = {'cpu_s': ru.ru_utime + ru.ru_stime,
+                      'max_rss_mb': ru.ru_maxrss / 1024.0}
+        return self.proc.returncode
+
+    def wait(self, timeout: float) -> int | None:
+        """Wait up to timeout seconds for the process to end."""
+        deadline = time.monotonic() + timeout
+        while self.poll() is None:
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.02)
+        return self.proc.returncode
 
     def last_error(self) -> str:
         """The last non-empty line of the node's log, for one-line failure messages."""
@@ -75,26 +98,20 @@ class NodeProcess:
         """SIGINT, then SIGTERM, then SIGKILL to this PID only, until it has exited."""
         for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0),
                           (signal.SIGKILL, 3.0)):
-            if self.proc.poll() is not None:
+            if self.poll() is not None:
                 break
             try:
-                self.proc.send_signal(sig)
+                os.kill(self.pid, sig)
             except ProcessLookupError:
                 break
-            try:
-                self.proc.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
+            if self.wait(wait) is not None:
+                break
         self._log.close()
-        return self.proc.poll()
+        return self.poll()
 
 
 def wait_all(procs: list[NodeProcess], timeout: float) -> None:
     """Wait for every process to exit on its own, up to timeout seconds in total."""
     deadline = time.monotonic() + timeout
     for p in procs:
-        remaining = max(0.0, deadline - time.monotonic())
-        try:
-            p.proc.wait(remaining)
-        except subprocess.TimeoutExpired:
-            pass
+        p.wait(max(0.0, deadline - time.monotonic()))

@@ -1,0 +1,91 @@
+"""Benchmarks: simulated s, wall s, real-time factor, messages/s, CPU and peak RSS per node.
+
+Each scenario runs several times in a row (the machine is shared and noisy); the table
+quotes medians. Nothing here is a test: it prints figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+RUN_ALL = Path(__file__).resolve().parent.parent / 'scripts' / 'run_all.py'
+
+
+def run_once(scenario: str, seed: int, out: Path) -> dict[str, Any]:
+    """One live run; the figures bench reports, from its report.json."""
+    proc = subprocess.run([sys.executable, str(RUN_ALL), '--scenario', scenario, '--seed',
+                           str(seed), '--out', str(out), '--no-progress'],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f'{scenario}: {proc.stderr.strip().splitlines()[-1:]}')
+    r = json.loads((out / 'report.json').read_text())
+    msgs = sum(r['messages'].values())
+    return {
+        'sim_s': r['sim_time_s'], 'wall_s': r['wall_time_s'],
+        'rtf': r['real_time_factor'], 'messages': msgs,
+        'messages_per_s': msgs / r['wall_time_s'],
+        'processes': r.get('processes', {}),
+    }
+
+
+def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians over runs, per quantity and per node."""
+    med = {k: statistics.median(r[k] for r in runs)
+           for k in ('sim_s', 'wall_s', 'rtf', 'messages', 'messages_per_s')}
+    nodes = sorted({n for r in runs for n in r['processes']})
+    med['nodes'] = {
+        n: {q: statistics.median(r['processes'][n][q] for r in runs
+                                 if r['processes'].get(n))
+            for q in ('cpu_s', 'max_rss_mb')}
+        for n in nodes}
+    med['runs'] = len(runs)
+    med['rtf_all'] = [r['rtf'] for r in runs]
+    return med
+
+
+def table(name: str, s: dict[str, Any]) -> str:
+    lines = [f"{name}: median of {s['runs']} runs — {s['sim_s']:.0f} sim s in "
+             f"{s['wall_s']:.1f} wall s, real-time factor {s['rtf']:.0f}x "
+             f"(runs: {', '.join(f'{x:.0f}' for x in s['rtf_all'])}), "
+             f"{s['messages_per_s']:.0f} recorded messages/s",
+             f"  {'node':<22}{'CPU s':>9}{'CPU s per 1000 sim s':>22}{'peak RSS MB':>13}"]
+    for n, v in s['nodes'].items():
+        lines.append(f"  {n:<22}{v['cpu_s']:9.1f}{v['cpu_s'] / s['sim_s'] * 1000:22.1f}"
+                     f"{v['max_rss_mb']:13.0f}")
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog='bench.py', description=__doc__)
+    ap.add_argument('--scenarios', default='quick,paper', help='comma-separated')
+    ap.add_argument('--runs', type=int, default=3)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--json', type=Path, default=None, help='also write the figures here')
+    args = ap.parse_args(argv)
+    results: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix='aist_bench_') as tmp:
+        for name in args.scenarios.split(','):
+            runs = []
+            for i in range(args.runs):
+                runs.append(run_once(name, args.seed, Path(tmp) / f'{name}{i}'))
+                print(f'{name} run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
+            results[name] = summarise(runs)
+            print(table(name, results[name]), flush=True)
+    if len(results) >= 2:
+        names = list(results)
+        a, b = results[names[0]], results[names[-1]]
+        print(f"\nwall s per 1000 sim s: {names[0]} {a['wall_s'] / a['sim_s'] * 1000:.1f}, "
+              f"{names[-1]} {b['wall_s'] / b['sim_s'] * 1000:.1f} "
+              f"(ratio {b['wall_s'] / b['sim_s'] / (a['wall_s'] / a['sim_s']):.2f}; "
+              'linear growth gives 1)')
+    print(json.dumps(results, indent=2))
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
