@@ -47,7 +47,7 @@ SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
     'attitude_controller': ('/fog/imu', '/star_tracker/attitude', '/maneuver/plan'),
     'calibrator': ('/fog/imu', '/star_tracker/attitude', '/maneuver/phase'),
     'noise_estimator': ('/fog/imu_calibrated', '/rw/torque_cmd', '/rw/momentum',
-                        '/star_tracker/attitude', '/calibration/result'),
+                        '/calibration/result'),
     'orchestrator': ('/diagnostics',),
 }
 

@@ -465,6 +465,11 @@ class LsqCalibrator:
                          self.updates, skipped)
 
     @property
+    def attitude_covariance(self) -> np.ndarray:
+        """Covariance (3, 3) of the attitude error, rad^2, body frame, as last propagated."""
+        return self._P[:3, :3].copy()
+
+    @property
     def attitude(self) -> np.ndarray | None:
         """Current attitude estimate (x, y, z, w), body in ECI, or None before the first fix."""
         if self._q0 is None:

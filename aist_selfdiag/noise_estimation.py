@@ -10,9 +10,12 @@ import math
 
 import allantools
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.spacecraft_dynamics import CircularOrbit, gravity_gradient_torque
+from aist_selfdiag.spacecraft_dynamics import (
+    CircularOrbit,
+    body_from_eci,
+    gravity_gradient_torque,
+)
 
 RAD_TO_DEG = 180.0 / math.pi
 ADEV_TO_BIAS_INSTABILITY = 0.664  # min ADEV / 0.664 for flicker (bias-instability) noise
@@ -369,7 +372,7 @@ def gravity_gradient_model(
 ) -> np.ndarray:
     """Modelled gravity-gradient torque (3,), N m, body frame, at time t (s) for a measured
     attitude q (x, y, z, w), body in ECI, e.g. the star tracker's: external_torque input."""
-    r_body = Rotation.from_quat(q_body_eci).inv().apply(orbit.unit_position_eci(t))
+    r_body = body_from_eci(np.asarray(q_body_eci, dtype=float), orbit.unit_position_eci(t))
     return gravity_gradient_torque(np.asarray(inertia, dtype=float), r_body, orbit.mean_motion)
 
 

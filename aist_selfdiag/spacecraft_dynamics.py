@@ -79,7 +79,7 @@ def gravity_gradient_torque(
     return (3.0 * mean_motion**2) * (_skew(r) @ (inertia @ r))
 
 
-def _body_from_eci(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+def body_from_eci(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R(q)^T v for a quaternion (x, y, z, w), scaled by 1/|q|^2 so RK4 stage values need
     no normalising: the rotation-matrix formula, cheaper than a Rotation object per stage."""
     x, y, z, w = q.tolist()
@@ -144,7 +144,7 @@ class SpacecraftDynamics:
         """Gravity-gradient plus constant disturbance torque at time t (s), body frame, N m."""
         if not self.params.gravity_gradient:
             return self._disturbance
-        r = _body_from_eci(q, self.orbit.unit_position_eci(t))
+        r = body_from_eci(q, self.orbit.unit_position_eci(t))
         return gravity_gradient_torque(self.inertia, r, self.orbit.mean_motion) + self._disturbance
 
     def limit_wheel_torque(self, wheel_torque_cmd: np.ndarray, dt: float) -> np.ndarray:

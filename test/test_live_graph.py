@@ -56,7 +56,9 @@ def test_message_counts_match_rates_and_publishers(quick_seed7):
     assert counts['/fog/imu'] == round(fog_hz * duration)
     assert counts['/star_tracker/attitude'] == round(st_hz * duration)
     assert counts['/truth/angular_velocity'] == round(fog_hz * duration)
-    assert counts['/clock'] == round(params['sim.control_rate_hz'] * duration)
+    assert counts['/truth/attitude'] == round(st_hz * duration)
+    assert counts['/clock'] == round(duration / params['sim.clock_period_s'])
+    assert counts['/maneuver/phase'] == round(params['sim.control_rate_hz'] * duration)
     assert last['/clock'] == int(duration * 1e9)  # log time = simulation time
     published = quick_seed7.report['published']
     assert published, 'nodes reported no counts'

@@ -12,8 +12,8 @@ from aist_selfdiag.spacecraft_dynamics import (
     CircularOrbit,
     SpacecraftDynamics,
     SpacecraftParams,
-    _body_from_eci,
     _omega_matrix,
+    body_from_eci,
     gravity_gradient_torque,
 )
 
@@ -57,8 +57,8 @@ def test_body_from_eci_matches_rotation_also_unnormalised():
     q = Rotation.from_rotvec([-0.9, 0.3, 2.0]).as_quat()
     v = np.array([0.2, -0.7, 0.4])
     expected = Rotation.from_quat(q).inv().apply(v)
-    np.testing.assert_allclose(_body_from_eci(q, v), expected, atol=1e-15)
-    np.testing.assert_allclose(_body_from_eci(1.01 * q, v), expected, atol=1e-15)
+    np.testing.assert_allclose(body_from_eci(q, v), expected, atol=1e-15)
+    np.testing.assert_allclose(body_from_eci(1.01 * q, v), expected, atol=1e-15)
 
 
 def test_mean_rate_equals_constant_rate():

@@ -12,9 +12,10 @@
     sim.control_rate_hz: 1.0        # [assumed] controller period 1 s; lockstep handshake rate
     sim.dynamics_substeps: 1        # RK4 sub-steps per sensor step (0.1 s at 10 Hz)
     sim.status_period_s: 50.0       # progress reports from dynamics, simulated seconds
+    sim.clock_period_s: 10.0        # /clock period, simulated s (nodes stamp from the data)
     sim.follower_max_lag_s: 20.0    # dynamics waits when a follower (recorder, calibrator,
                                     # noise estimator) lags more than this, simulated s
-    sim.follower_status_period_s: 2.0  # followers report progress this often, simulated s
+    sim.follower_status_period_s: 5.0  # followers report progress this often, simulated s
     sim.lockstep_deadline_s: 30.0   # wall seconds a node may take to answer before the run fails
 
     # --- spacecraft -------------------------------------------------------------------

@@ -2,7 +2,8 @@
 
 Runs both methods on the same data: the paper's (formulas 4-10, per maneuver segment) and
 the streaming least-squares estimator of all twelve parameters with 1-sigma. Publishes the
-corrected body rate on /fog/imu_calibrated (with the identity calibration until the
+corrected body rate on /fog/imu_calibrated (with the estimator's attitude as the
+orientation, body in ECI, once it has one; with the identity calibration until the
 orchestrator says "apply_calibration"; after that the estimate in use is refreshed at
 every result period, so the bias's slow wander is followed), the estimates on
 /calibration/result, and a verdict per FOG channel on /diagnostics.
@@ -37,6 +38,7 @@ from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand
 DEG = math.pi / 180.0
 RAD2DEG = 180.0 / math.pi
 GYRO, SEGMENT, STAR = 0, 1, 2
+NO_ORIENTATION = np.array([-1.0] + [0.0] * 8)
 
 
 def thresholds(p: dict) -> DiagnosisThresholds:
@@ -94,7 +96,6 @@ class CalibratorNode(SimNode):
         self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star)
         self.imu_msg = wire.make('sensor_msgs/msg/Imu')
         self.imu_msg.header.frame_id = 'body'
-        self.imu_msg.orientation_covariance[0] = -1.0
         self.imu_msg.linear_acceleration_covariance[0] = -1.0
 
     def _set_output_covariance(self) -> None:
@@ -173,6 +174,13 @@ class CalibratorNode(SimNode):
         m.header.stamp = wire.stamp(t)
         m.angular_velocity = wire.vector3(body)
         m.angular_velocity_covariance = self.out_cov
+        q = self.lsq.attitude
+        if q is None:
+            m.orientation = wire.quaternion((0.0, 0.0, 0.0, 1.0))
+            m.orientation_covariance = NO_ORIENTATION
+        else:
+            m.orientation = wire.quaternion(q)
+            m.orientation_covariance = self.lsq.attitude_covariance.reshape(-1)
         self.pub_imu(m)
         self.done_gyro_ns = t
         if t % self.diag_ns == 0:

@@ -2,10 +2,10 @@
 
 Each control period the node waits for the controller's wheel-torque command stamped with
 the period's start, integrates the period in sensor-rate steps and publishes the truth at
-the end of every step (the mean body rate over the step, which is what an integrating gyro
-sees, and the attitude), then /clock and the wheel momentum at the period's end. The first
-samples are stamped one step after t = 0, so every stream holds exactly its rate times the
-simulated duration.
+the end of every step the mean body rate over the step (what an integrating gyro sees), at
+the star tracker's instants the attitude, and at the period's end the wheel momentum (and
+/clock every sim.clock_period_s). The first samples are stamped one step after t = 0, so
+every stream holds exactly its rate times the simulated duration.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 
 from aist_selfdiag import graph, wire
-from aist_selfdiag.config import DEG, Timing, num, spacecraft_params, vec
+from aist_selfdiag.config import DEG, ConfigError, Timing, num, spacecraft_params, vec
 from aist_selfdiag.sim_node import SimNode, run_node
 from aist_selfdiag.spacecraft_dynamics import SpacecraftDynamics
 from aist_selfdiag.stamps import from_msg
@@ -45,6 +45,10 @@ class DynamicsNode(SimNode):
         self.status_every = max(1, int(round(num(p, 'sim.status_period_s') * 1e9
                                              / self.timing.control_ns)))
         self.periods = 0
+        self.clock_ns = int(round(num(p, 'sim.clock_period_s') * 1e9))
+        if self.clock_ns <= 0 or self.clock_ns % self.timing.control_ns:
+            raise ConfigError('parameter sim.clock_period_s must be a positive whole number '
+                              'of control periods')
         self.pub_clock = self.publisher('/clock')
         self.pub_att = self.publisher('/truth/attitude')
         self.pub_rate = self.publisher('/truth/angular_velocity')
@@ -103,14 +107,16 @@ class DynamicsNode(SimNode):
         self._rate.header.stamp = stamp
         self._rate.vector = wire.vector3(mean_rate)
         self.pub_rate(self._rate)
-        self._att.header.stamp = stamp
-        self._att.quaternion = wire.quaternion(self.sim.q)
-        self.pub_att(self._att)
+        if self.t_ns % self.timing.st_ns == 0:
+            self._att.header.stamp = stamp
+            self._att.quaternion = wire.quaternion(self.sim.q)
+            self.pub_att(self._att)
 
     def publish_period_end(self) -> None:
         stamp = wire.stamp(self.t_ns)
-        self._clock.clock = stamp
-        self.pub_clock(self._clock)
+        if self.t_ns % self.clock_ns == 0:
+            self._clock.clock = stamp
+            self.pub_clock(self._clock)
         self._h.header.stamp = stamp
         self._h.vector = wire.vector3(self.sim.params.wheel_axes @ self.sim.h)
         self.pub_h(self._h)

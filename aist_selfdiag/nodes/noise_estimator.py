@@ -2,7 +2,8 @@
 
 The calibrated body rate goes through a Kalman filter whose process model is Euler's
 equations with the known inertia, wheel torques and wheel momentum, and the gravity-
-gradient torque modelled from the star-tracker attitude and the orbit; its measurement
+gradient torque modelled from the calibrator's attitude estimate (the orientation of
+/fog/imu_calibrated) and the orbit; its measurement
 variance comes from formula (11) applied to the residual the filter removes. Publishes
 /fog/rate_filtered (the mean rate over each sample interval, like the input) and
 /noise/estimate.
@@ -17,7 +18,7 @@ import math
 from collections import deque
 
 import numpy as np
-from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
+from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import Imu
 
 from aist_selfdiag import wire
@@ -51,9 +52,6 @@ class NoiseEstimatorNode(SimNode):
         self.orbit = CircularOrbit(sc.orbit_altitude_m, sc.orbit_inclination_rad,
                                    sc.orbit_raan_rad, sc.orbit_arg_lat0_rad)
         self.gravity_gradient = sc.gravity_gradient
-        self.attitude: np.ndarray | None = None
-        self.star: deque = deque()
-        self.star_latest = -1
         self.moments = RecursiveMoments()
         self.samples: deque = deque()
         self.torque: dict[int, np.ndarray] = {}
@@ -74,7 +72,6 @@ class NoiseEstimatorNode(SimNode):
         self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque)
         self.subscribe('/rw/momentum', Vector3Stamped, self.on_momentum)
         self.subscribe('/fog/imu_calibrated', Imu, self.on_rate)
-        self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star)
         self.subscribe('/calibration/result', CalibrationResult, self.on_calibration)
         self.msg = wire.make('sensor_msgs/msg/Imu')
         self.msg.header.frame_id = 'body'
@@ -91,12 +88,6 @@ class NoiseEstimatorNode(SimNode):
         self.momentum[from_msg(msg.header.stamp)] = np.array((v.x, v.y, v.z))
         self.process()
 
-    def on_star(self, msg: QuaternionStamped) -> None:
-        q = msg.quaternion
-        self.star.append((from_msg(msg.header.stamp), np.array((q.x, q.y, q.z, q.w))))
-        self.star_latest = from_msg(msg.header.stamp)
-        self.process()
-
     def on_calibration(self, msg: CalibrationResult) -> None:
         if msg.applied and msg.method == 'lsq':
             t = from_msg(msg.header.stamp)
@@ -106,7 +97,9 @@ class NoiseEstimatorNode(SimNode):
 
     def on_rate(self, msg: Imu) -> None:
         w = msg.angular_velocity
-        self.samples.append((from_msg(msg.header.stamp), np.array((w.x, w.y, w.z))))
+        q = msg.orientation
+        att = None if msg.orientation_covariance[0] < 0 else np.array((q.x, q.y, q.z, q.w))
+        self.samples.append((from_msg(msg.header.stamp), np.array((w.x, w.y, w.z)), att))
         self.process()
 
     def on_command(self, cmd: SimCommand) -> None:
@@ -120,31 +113,24 @@ class NoiseEstimatorNode(SimNode):
     def process(self) -> None:
         ctrl = self.timing.control_ns
         while self.samples:
-            t, z = self.samples[0]
+            t, z, att = self.samples[0]
             t_c = ((t - 1) // ctrl) * ctrl
-            t0 = t - self.timing.step_ns
-            if (t_c not in self.torque or t_c not in self.momentum
-                    or self.star_latest < self.timing.last_st_stamp(t0)):
+            if t_c not in self.torque or t_c not in self.momentum:
                 return
             if self.apply_ns and t > self.apply_ns[0] and self.apply_ns[0] not in self.applied:
                 return
-            while self.star and self.star[0][0] <= t0:
-                _, q = self.star.popleft()
-                n = float(np.linalg.norm(q))
-                if abs(n - 1.0) < 1e-3:
-                    self.attitude = q / n
             self.samples.popleft()
-            self.filter_sample(t, z, t_c)
+            self.filter_sample(t, z, t_c, att)
 
-    def filter_sample(self, t: int, z: np.ndarray, t_c: int) -> None:
+    def filter_sample(self, t: int, z: np.ndarray, t_c: int, att: np.ndarray | None) -> None:
         if self.apply_ns and t > self.apply_ns[0]:
             t_switch = self.apply_ns.pop(0)
             self.switch_calibration(t_switch, self.applied.pop(t_switch))
         tau = self.torque[t_c]
         h = self.momentum[t_c] + tau * ((t - self.timing.step_ns - t_c) * 1e-9)
         external = None
-        if self.gravity_gradient and self.attitude is not None:
-            external = gravity_gradient_model(self.inertia, self.attitude, self.orbit,
+        if self.gravity_gradient and att is not None:
+            external = gravity_gradient_model(self.inertia, att, self.orbit,
                                               (t - self.timing.step_ns / 2) * 1e-9)
         rate, sigma = self.filter.step(z, self.dt, tau, h, external)
         self.moments.update(z - rate)

@@ -1,8 +1,8 @@
 """recorder: every graph topic, as raw CDR, into a rosbag2 bag (MCAP storage, version 9).
 
 Messages are written as they arrive, undeserialised, with the log time set to their own
-stamp (simulation time). It reports how far it has got on /sim/status after each /clock
-message so that the dynamics can wait for it, and its per-topic counts on request.
+stamp (simulation time). It reports how far it has got on /sim/status (from the /fog/imu
+stamps) so that the dynamics can wait for it, and its per-topic counts on request.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from aist_selfdiag.config import num
 from aist_selfdiag.sim_node import SimNode, ros_class, run_node
 
 STAMP = struct.Struct('<iI')
+PROGRESS_TOPIC = '/fog/imu'  # its stamps tell the dynamics how far the recorder has got
 
 
 _INFINITE = QosTime(sec=9223372036, nsec=854775807)
@@ -60,7 +61,7 @@ class RecorderNode(SimNode):
     def _writer_for(self, name: str, conn):
         write = self.writer.write
         counts = self.counts
-        is_clock = name == '/clock'
+        is_progress = name == PROGRESS_TOPIC
 
         def on_raw(data: bytes) -> None:
             sec, nsec = STAMP.unpack_from(data, 4)
@@ -68,7 +69,7 @@ class RecorderNode(SimNode):
             write(conn, t_ns, data)
             counts[name] += 1
             self.written += 1
-            if is_clock and t_ns % self.status_ns == 0:
+            if is_progress and t_ns % self.status_ns == 0:
                 self.send_status('running', 0, t_ns, self.written)
 
         return on_raw

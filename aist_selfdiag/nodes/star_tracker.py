@@ -1,8 +1,9 @@
 """star_tracker: body attitude with small-rotation noise at the star tracker's rate.
 
-It samples /truth/attitude on its own grid (a whole multiple of the truth step). A sample
-with no valid solution (body rate above the tracker's limit) is still published, with the
-quaternion set to all zeros, so downstream nodes know the sample exists and is invalid.
+It measures each /truth/attitude sample (published at the tracker's rate). A sample with no
+valid solution (body rate, from the last two attitudes, above the tracker's limit) is still
+published, with the quaternion set to all zeros, so downstream nodes know the sample exists
+and is invalid.
 """
 
 from __future__ import annotations
@@ -39,13 +40,11 @@ class StarTrackerNode(SimNode):
         q = truth.quaternion
         q_true = np.array((q.x, q.y, q.z, q.w))
         prev, self.prev = self.prev, q_true
-        if from_msg(truth.header.stamp) % self.timing.st_ns:
-            return
         if prev is None:
             omega = np.zeros(3)
         else:
             omega = (Rotation.from_quat(prev).inv() * Rotation.from_quat(q_true)).as_rotvec()
-            omega /= self.timing.dt
+            omega /= self.timing.st_ns / 1e9
         meas = self.model.measure(q_true, omega)
         self.msg.header.stamp = wire.stamp(from_msg(truth.header.stamp))
         self.msg.quaternion = wire.quaternion(NO_SOLUTION if meas is None else meas)
