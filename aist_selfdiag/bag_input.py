@@ -20,9 +20,9 @@ Decisions:
   every complete record before it is used, a compressed chunk cut in two is dropped. It
   sets ``truncated``, ``flagged['truncated'] = 1`` and, when metadata.yaml lists the counts,
   ``lost`` (messages per replayed topic the file no longer holds). A file with its footer
-  that cannot be parsed, or holds fewer messages than its index lists, is corrupt:
-  BagError. Payload bytes damaged without breaking the structure cannot be detected when
-  the writer stored no chunk CRC (rosbags writes none).
+  that cannot be parsed, or holds other message counts than its index or metadata.yaml
+  lists, is corrupt: BagError. Payload bytes damaged without breaking the structure cannot
+  be detected when the writer stored no chunk CRC (rosbags writes none).
 - Rates are the medians of the kept stamp intervals, from the one reading pass that loads
   the topics; gyro 5-200 Hz and star tracker 1-20 Hz (RATE_TOL relative margin) or BagError.
 """
@@ -235,7 +235,7 @@ def _scan_mcap(path: Path, wanted: dict[str, str], streams: _Streams) -> dict[st
     """Reads one MCAP file's records in file order into streams; returns its topics.
 
     A file without its footer is read up to the cut (streams.truncated set); with its
-    footer, any structural error or a count below its statistics raises BagError.
+    footer, any structural error or a count other than its statistics raises BagError.
     """
     intact = _has_footer(path)
     size = path.stat().st_size
@@ -248,18 +248,20 @@ def _scan_mcap(path: Path, wanted: dict[str, str], streams: _Streams) -> dict[st
             while True:
                 head = f.read(9)
                 if len(head) < 9:
-                    raise _Corrupt('file ends inside a record header')
+                    raise _Corrupt('a record header runs past the end of the file')
                 op, length = _REC(head, 0)
                 if op == _OP_FOOTER:
+                    if f.tell() - 9 != size - 37:
+                        raise _Corrupt('a footer record before the end of the file')
                     break
                 body = f.read(min(length, size))  # a garbage length is not allocated
                 if op == _OP_CHUNK:
                     data, complete = _chunk_data(body)
                     if not scan.chunk_records(data, complete) or not complete:
-                        raise _Corrupt('file ends inside a chunk')
+                        raise _Corrupt('a chunk runs past the end of the file')
                     continue
                 if len(body) < length:
-                    raise _Corrupt('file ends inside a record')
+                    raise _Corrupt('a record runs past the end of the file')
                 if op == _OP_MESSAGE:
                     if length < 22:
                         raise _Corrupt(f'message record of {length} bytes')
@@ -314,7 +316,7 @@ class _McapSource:
     storage = 'mcap'
 
     def __init__(self, files: list[Path], topics: dict[str, str] | None = None,
-                 counts: dict[str, int] | None = None) -> None:
+                 counts: dict[tuple[str, str], int] | None = None) -> None:
         """Topics and counts from metadata.yaml, else from each file (summary or a scan)."""
         self.files = files
         self.listed_counts = counts  # without metadata.yaml, each file's statistics count
@@ -334,7 +336,7 @@ class _McapSource:
             _scan_mcap(path, wanted, streams)
         if self.listed_counts:
             got = {t: len(streams.raw[t]) for t in wanted}
-            listed = {t: self.listed_counts.get(t, 0) for t in wanted}
+            listed = {t: self.listed_counts.get((t, m), 0) for t, m in wanted.items()}
             if streams.truncated:
                 streams.lost = {t: max(0, listed[t] - got[t]) for t in wanted}
             else:
@@ -352,9 +354,9 @@ class _RosbagsSource:
         self.path = path
         self.storage = storage
         self.topics: dict[str, str] = {}
-        self._read({})
+        self.read({})
 
-    def _read(self, wanted: dict[str, str]) -> _Streams:
+    def read(self, wanted: dict[str, str]) -> _Streams:
         streams = _Streams({t: [] for t in wanted}, {t: [] for t in wanted})
         try:
             with Reader(self.path) as reader:
@@ -370,9 +372,6 @@ class _RosbagsSource:
             raise BagError(f'cannot read bag {self.path}: {_one_line(err)}') from None
         return streams
 
-    def read(self, wanted: dict[str, str]) -> _Streams:
-        return self._read(wanted)
-
 
 @dataclass
 class _Metadata:
@@ -382,18 +381,18 @@ class _Metadata:
     files: list[str]
     compression: str
     topics: dict[str, str]
-    counts: dict[str, int]
+    counts: dict[tuple[str, str], int]  # (topic, type) -> messages
 
 
 def _read_metadata(path: Path) -> _Metadata:
     try:
         info = YAML(typ='safe').load(path.read_text())['rosbag2_bagfile_information']
         topics: dict[str, str] = {}
-        counts: dict[str, int] = {}
+        counts: dict[tuple[str, str], int] = {}
         for x in info['topics_with_message_count']:
-            name = str(x['topic_metadata']['name'])
-            topics.setdefault(name, _msgtype(str(x['topic_metadata']['type'])))
-            counts[name] = counts.get(name, 0) + int(x.get('message_count', 0))
+            key = (str(x['topic_metadata']['name']), _msgtype(str(x['topic_metadata']['type'])))
+            topics.setdefault(*key)
+            counts[key] = counts.get(key, 0) + int(x.get('message_count', 0))
         return _Metadata(storage=str(info['storage_identifier']),
                          files=[str(f) for f in info['relative_file_paths']],
                          compression=str(info.get('compression_mode') or '').lower(),
@@ -431,9 +430,9 @@ def _decode(raw: list[bytes], msgtype: str, topic: str) -> tuple[np.ndarray, np.
     """Header stamps (N,) int64 ns and the values (N, k) float64 of the messages.
 
     Imu: angular_velocity (rad/s); QuaternionStamped: quaternion (x, y, z, w); other types:
-    no values (N, 0). Little-endian CDR with one frame_id length throughout is read as a
-    fixed layout in one go (checked against the deserialiser on the first message);
-    anything else goes through the typestore's deserializer.
+    no values (N, 0). Imu and QuaternionStamped in little-endian CDR of one size and one
+    frame_id throughout are read as a fixed layout in one go (checked against the
+    deserializer on the first message); anything else is deserialized message by message.
     """
     n = len(raw)
     fast = _decode_fixed(raw, msgtype) if n else None
@@ -457,14 +456,17 @@ def _decode_fixed(raw: list[bytes], msgtype: str) -> tuple[np.ndarray, np.ndarra
     if not (np.all(buf[:, 0] == 0) and np.all(buf[:, 1] == 1)):
         return None
     frame_len = buf[:, 12:16].copy().view('<u4')[:, 0]
-    if np.any(frame_len != frame_len[0]):
+    if np.any(frame_len != frame_len[0]) or 16 + int(frame_len[0]) > size:
+        return None
+    frame = buf[:, 16:16 + int(frame_len[0])]
+    if np.any(frame != frame[0]):  # one frame_id throughout (its text checked once)
         return None
     base = 4 + ((12 + int(frame_len[0]) + 7) & ~7)
     sec = buf[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
     nsec = buf[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
     stamps = sec * 1_000_000_000 + nsec
     if msgtype not in _LAYOUT:
-        return (stamps, np.empty((len(raw), 0))) if base <= size else None
+        return None
     first, count, total = _LAYOUT[msgtype]
     if base + total != size:
         return None
@@ -623,7 +625,8 @@ class ReplayBag:
         att_period = _period_ns(ta, attitude_topic)
         _check_rate(1e9 / gyro_period, GYRO_HZ, 'gyro', imu_topic)
         _check_rate(1e9 / att_period, ATTITUDE_HZ, 'star-tracker', attitude_topic)
-        norm = np.linalg.norm(qa, axis=1)
+        with np.errstate(over='ignore', invalid='ignore'):  # damaged values: inf norms
+            norm = np.linalg.norm(qa, axis=1)
         zero = np.all(qa == 0.0, axis=1)
         dt = np.diff(ta)
         at = np.flatnonzero(dt > GAP_PERIODS * att_period)
@@ -652,9 +655,8 @@ class ReplayBag:
         return self._loaded
 
     def _current(self) -> _Loaded:
-        if self._loaded is None:
-            return self._load(*self._checked, DEFAULT_PHASE_TOPIC)
-        return self._loaded
+        phase = self._loaded.topics[2] if self._loaded is not None else DEFAULT_PHASE_TOPIC
+        return self._load(*self._checked, phase)
 
     def rates(self) -> tuple[float, float]:
         """(gyro Hz, star-tracker Hz): medians of the kept stamp intervals of the checked

@@ -48,11 +48,11 @@ SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
     'calibrator': ('/fog/imu', '/star_tracker/attitude', '/maneuver/phase'),
     'noise_estimator': ('/fog/imu_calibrated', '/rw/torque_cmd', '/rw/momentum',
                         '/calibration/result'),
-    'orchestrator': ('/diagnostics',),
+    'orchestrator': ('/diagnostics', '/calibration/result'),
 }
 
-LIVE_NODES: tuple[str, ...] = ('dynamics', 'fog', 'star_tracker', 'attitude_controller',
-                               'calibrator', 'noise_estimator')
+LIVE_NODES: tuple[str, ...] = ('recorder', 'dynamics', 'fog', 'star_tracker',
+                               'attitude_controller', 'calibrator', 'noise_estimator')
 # Nodes that only follow the data; the dynamics waits when one lags too far behind.
 FOLLOWERS: tuple[str, ...] = ('recorder', 'calibrator', 'noise_estimator')
 
@@ -94,7 +94,11 @@ def recorded_topics(nodes: tuple[str, ...]) -> list[Topic]:
     return [t for t in TOPICS if t.publisher in active]
 
 
-def expected_subscribers(name: str, nodes: tuple[str, ...], recorder: bool = True) -> int:
+def expected_subscribers(name: str, nodes: tuple[str, ...]) -> int:
     """How many subscriptions a topic must have matched before the run starts."""
     n = sum(1 for node in (*nodes, 'orchestrator') if name in SUBSCRIPTIONS.get(node, ()))
-    return n + (1 if recorder else 0)
+    return n + (1 if 'recorder' in nodes else 0)
+
+
+# Replay: the player stands in for the nodes that published the sensor topics.
+REPLAY_NODES: tuple[str, ...] = ('player', 'calibrator')

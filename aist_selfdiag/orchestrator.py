@@ -1,9 +1,11 @@
-"""The orchestrator: starts the graph, sequences the scenario's phases, and reports.
+"""The orchestrator: starts the graph, sequences it, and reports.
 
-It holds no model: it starts every node in its own process on a private DDS domain, waits
-until each node says its topics are matched, then for each phase sends the maneuver plan
-and lets the simulation run up to the phase's end; at the end it checks that the bag holds
-every message the nodes published, stops the nodes and writes the report.
+It holds no model. Live, it starts every node in its own process on a private DDS domain,
+waits until each node says its topics are matched, then for each scenario phase sends the
+maneuver plan and lets the simulation run up to the phase's end; at the end it checks that
+the bag holds every message the nodes published, stops the nodes and writes the report.
+In replay it checks the bag, starts the player and the calibrator alone, lets the player
+run to the end of the bag and writes calibration.json.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -50,7 +53,8 @@ class Interrupted(Exception):
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(
         prog='run_all.py',
-        description='Simulate AIST-2D attitude motion as a ROS 2 graph and record it.')
+        description='Simulate AIST-2D attitude motion as a ROS 2 graph and record it, or '
+                    'replay a recorded bag through the calibrator.')
     ap.add_argument('--scenario', default='paper',
                     help='packaged scenario (paper, quick) or a scenario YAML file')
     ap.add_argument('--seed', type=int, default=None, help='master seed (default: params)')
@@ -58,62 +62,58 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help='output directory (default: runs/<UTC timestamp>)')
     ap.add_argument('--params', type=Path, default=None,
                     help='parameters file overlaid on the defaults (ROS params format)')
+    ap.add_argument('--replay', type=Path, default=None, metavar='BAG',
+                    help='replay a bag (directory or .mcap) through the calibrator alone')
+    ap.add_argument('--imu-topic', default='/fog/imu',
+                    help='replay: the gyro topic (sensor_msgs/Imu, readings along each '
+                         "FOG's axis)")
+    ap.add_argument('--attitude-topic', default='/star_tracker/attitude',
+                    help='replay: the star-tracker topic (geometry_msgs/QuaternionStamped)')
     ap.add_argument('--domain-id', type=int, default=None,
                     help='ROS_DOMAIN_ID to use (default: a free one)')
     ap.add_argument('--no-progress', action='store_true', help='no progress display')
     return ap.parse_args(argv)
 
 
-class Run:
-    """One live run: its configuration, processes, ROS node, and bookkeeping."""
+def default_out() -> Path:
+    return Path('runs') / datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')
 
-    def __init__(self, args: argparse.Namespace):
-        self.args = args
-        overrides = {} if args.seed is None else {'sim__seed': int(args.seed)}
-        self.params = load_params(args.params, **overrides)
-        self.timing = Timing(self.params)
-        self.scenario: Scenario = load_scenario(
-            args.scenario, num(self.params, 'controller.default_rate_deg_s'))
-        fog_params(self.params)  # validates the FOG block before anything starts
-        self.out = args.out or Path('runs') / datetime.now(timezone.utc).strftime(
-            '%Y%m%dT%H%M%SZ')
-        self.bag = self.out / 'bag'
-        if self.bag.exists():
-            raise ConfigError(f'output {self.bag} exists; choose another --out')
-        self.nodes = graph.LIVE_NODES
+
+class GraphSession:
+    """The processes of one run, the orchestrator's own ROS node, and the commands."""
+
+    def __init__(self, params: dict[str, Any], out: Path, nodes: tuple[str, ...]):
+        self.params = params
+        self.out = out
+        self.nodes = nodes
         self.procs: list[NodeProcess] = []
         self.reports: dict[str, dict[str, int]] = {}
         self.ready: set[str] = set()
         self.status: dict[str, Any] = {}
         self.acks: dict[tuple[str, int], Any] = {}
-        self.verdicts: list[dict[str, Any]] = []
-        self.sim_time = 0.0
+        self.diagnostics: dict[int, Any] = {}
+        self.results: list[Any] = []
+        self.progress_time = 0.0
+        self.progress_node = 'dynamics'
         self.last_progress_wall = time.monotonic()
         self.seq = 0
-        self.worst_channel: int | None = None
-        self.phase_log: list[dict[str, Any]] = []
+        self.node = None
+        self.stopping = False
 
-    # --- set-up -----------------------------------------------------------------------
-    def write_params(self) -> Path:
+    def start(self, lease: DomainLease, extra: dict[str, Any]) -> None:
+        import rclpy
+
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / 'logs').mkdir(exist_ok=True)
         p = dict(self.params)
+        p.update(extra)
         p['use_sim_time'] = True
         p['graph.nodes'] = list(self.nodes)
-        p['recorder.bag_path'] = str(self.bag.resolve())
-        path = self.out / 'params.yaml'
-        write_params_file(p, path)
-        return path
-
-    def start(self, lease: DomainLease) -> None:
-        import rclpy
-
-        params_file = self.write_params()
+        params_file = self.out / 'params.yaml'
+        write_params_file(p, params_file)
         env = lease.env()
-        for name in ('recorder', *self.nodes):
+        for name in self.nodes:
             self.procs.append(NodeProcess(name, params_file, self.out / 'logs', env))
-        import os
-
         os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID',
                                                 'ROS_AUTOMATIC_DISCOVERY_RANGE',
                                                 'RMW_IMPLEMENTATION')})
@@ -121,40 +121,43 @@ class Run:
         self._make_node()
 
     def _make_node(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
 
-        from aist_selfdiag_msgs.msg import ManeuverPlan, NodeReport, SimCommand, SimStatus
+        from aist_selfdiag_msgs.msg import (
+            CalibrationResult,
+            ManeuverPlan,
+            NodeReport,
+            SimCommand,
+            SimStatus,
+        )
 
         self.node = Node('orchestrator')
         self.cmd_pub = self.node.create_publisher(SimCommand, graph.COMMAND_TOPIC,
                                                   graph.CONTROL_QOS)
         self.plan_pub = self.node.create_publisher(ManeuverPlan, '/maneuver/plan',
                                                    graph.DATA_QOS)
-        self.plans_sent = 0
         self.node.create_subscription(SimStatus, graph.STATUS_TOPIC, self._on_status,
                                       graph.CONTROL_QOS)
         self.node.create_subscription(NodeReport, graph.REPORT_TOPIC, self._on_report,
                                       graph.CONTROL_QOS)
-        from diagnostic_msgs.msg import DiagnosticArray
-
-        self.diagnostics: dict[int, Any] = {}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       graph.DATA_QOS)
-        from rclpy.executors import SingleThreadedExecutor
-
+        self.node.create_subscription(CalibrationResult, '/calibration/result',
+                                      self.results.append, graph.DATA_QOS)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
 
     def _on_diagnostics(self, msg) -> None:
-        t = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self.diagnostics[t] = msg
+        self.diagnostics[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = msg
 
     def _on_status(self, msg) -> None:
         self.status[msg.node] = msg
-        if msg.state in ('synced', 'applied'):
+        if msg.state in ('synced', 'applied', 'finished'):
             self.acks[(msg.node, msg.seq)] = msg
-        if msg.node == 'dynamics':
-            self.sim_time = msg.sim_time
+        if msg.node == self.progress_node:
+            self.progress_time = msg.sim_time
             self.last_progress_wall = time.monotonic()
 
     def _on_report(self, msg) -> None:
@@ -170,15 +173,16 @@ class Run:
     def check_children(self) -> None:
         for p in self.procs:
             code = p.poll()
-            if code is not None and not getattr(self, 'stopping', False):
+            if code is not None and not self.stopping:
                 detail = p.last_error()
                 raise RunFailed(f'node {p.name} exited with code {code}'
                                 + (f': {detail}' if detail else ''))
 
     def wait_ready(self) -> None:
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        wanted = {'recorder', *self.nodes}
-        n_plan = graph.expected_subscribers('/maneuver/plan', self.nodes)
+        wanted = set(self.nodes)
+        n_plan = graph.expected_subscribers('/maneuver/plan', self.nodes) \
+            if 'attitude_controller' in self.nodes else 0
         while not (wanted <= self.ready and self.plan_pub.get_subscription_count() >= n_plan):
             if time.monotonic() > deadline:
                 missing = sorted(wanted - self.ready) or ['orchestrator /maneuver/plan']
@@ -186,58 +190,12 @@ class Run:
                                 + ', '.join(missing))
             self.spin(0.05)
 
-    # --- commands ---------------------------------------------------------------------
     def command(self, command: str, t_end: float = 0.0) -> int:
         from aist_selfdiag_msgs.msg import SimCommand
 
         self.seq += 1
         self.cmd_pub.publish(SimCommand(seq=self.seq, command=command, t_end=float(t_end)))
         return self.seq
-
-    def send_plan(self, index: int) -> None:
-        from aist_selfdiag import wire
-
-        ph = self.scenario.phases[index]
-        nominal = fog_params(self.params).nominal_axes
-        axes_used = []
-        slews = []
-        for s in ph.slews:
-            ax = resolve_axis(s, self.worst_channel, ph.fallback_axis, nominal)
-            axes_used.append(list(ax))
-            slews.append(wire.make('aist_selfdiag_msgs/msg/Slew', kind=s.kind,
-                                   axis=wire.vector3(ax), angle_rad=s.angle_deg * DEG,
-                                   rate_rad_s=s.rate_deg_s * DEG, dwell_s=s.dwell_s))
-        plan = wire.make(
-            'aist_selfdiag_msgs/msg/ManeuverPlan',
-            header=wire.Header(stamp=wire.stamp(int(round(ph.start_s * 1e9))),
-                               frame_id='body'),
-            phase=ph.name, phase_index=index, t_start=ph.start_s, t_end=ph.end_s,
-            start_delay_s=ph.start_delay_s, slews=slews)
-        self.plan_pub.publish(wire.to_bytes(plan))
-        self.plans_sent += 1
-        self.phase_log.append({'name': ph.name, 'start_s': ph.start_s, 'end_s': ph.end_s,
-                               'slew_axes_body': axes_used})
-
-    def run_phases(self, progress) -> None:
-        deadline_s = num(self.params, 'sim.lockstep_deadline_s')
-        for i, ph in enumerate(self.scenario.phases):
-            if ph.needs_verdict:
-                self.worst_channel = self.decide_worst_channel(ph.start_s)
-            if ph.apply_calibration:
-                self.sync('apply_calibration', ph.start_s, ('calibrator',))
-            self.send_plan(i)
-            seq = self.command('run_until', ph.end_s)
-            self.last_progress_wall = time.monotonic()
-            while True:
-                st = self.status.get('dynamics')
-                if st is not None and st.seq == seq and st.state == 'reached':
-                    break
-                self.spin(0.1)
-                progress.update(self.sim_time, ph.name)
-                if time.monotonic() - self.last_progress_wall > deadline_s:
-                    raise RunFailed(f'no progress for {deadline_s:g} s at sim time '
-                                    f'{self.sim_time:.1f} s (phase {ph.name})')
-            progress.update(ph.end_s, ph.name)
 
     def sync(self, command: str, t: float, nodes: tuple[str, ...]) -> None:
         """Send a command for simulated time t and wait until the nodes have acted on it."""
@@ -252,16 +210,155 @@ class Run:
                                 f'{t:g} s within {deadline_s:g} s')
             self.spin(0.05)
 
+    def collect_counts(self, published_here: dict[str, int],
+                       timeout: float = 60.0) -> dict[str, Any]:
+        """Ask every node for its counts until the recorder has recorded all of them."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self.reports.clear()
+            self.command('report')
+            t_ask = time.monotonic()
+            wanted = set(self.nodes)
+            while not wanted <= set(self.reports) and time.monotonic() - t_ask < 5.0:
+                self.spin(0.05)
+            published = dict(published_here)
+            for n in self.nodes:
+                if n != 'recorder':
+                    published.update(self.reports.get(n, {}))
+            recorded = self.reports.get('recorder', {})
+            if wanted <= set(self.reports) and ('recorder' not in self.nodes or all(
+                    recorded.get(t, -1) == c for t, c in published.items())):
+                return {'published': published, 'recorded': recorded}
+            if time.monotonic() > deadline:
+                missing = {t: (c, recorded.get(t)) for t, c in published.items()
+                           if recorded.get(t) != c}
+                raise RunFailed(f'recorder did not record every message: {missing}')
+            self.spin(0.2)
+
+    def usage(self) -> dict[str, Any]:
+        """CPU seconds and peak RSS of every process of the run."""
+        import resource
+
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        out = {p.name: p.usage for p in self.procs}
+        out['orchestrator'] = {'cpu_s': own.ru_utime + own.ru_stime,
+                               'max_rss_mb': own.ru_maxrss / 1024.0}
+        return out
+
+    def shutdown(self) -> None:
+        self.stopping = True
+        if self.node is not None:
+            try:
+                self.command('shutdown')
+                for _ in range(5):
+                    self.executor.spin_once(timeout_sec=0.02)
+            except Exception:  # noqa: BLE001 - context may already be gone
+                pass
+        wait_all(self.procs, 10.0)
+        for p in self.procs:
+            p.stop()
+        if self.node is not None:
+            import rclpy
+
+            self.node.destroy_node()
+            if rclpy.ok():
+                rclpy.shutdown()
+            self.node = None
+
+
+class LiveRun:
+    """A scenario run live: phases, the self-diagnosis verdict, apply, the report."""
+
+    def __init__(self, args: argparse.Namespace):
+        overrides = {} if args.seed is None else {'sim__seed': int(args.seed)}
+        self.params = load_params(args.params, **overrides)
+        self.timing = Timing(self.params)
+        self.scenario: Scenario = load_scenario(
+            args.scenario, num(self.params, 'controller.default_rate_deg_s'))
+        fog_params(self.params)  # validates the FOG block before anything starts
+        self.out = args.out or default_out()
+        self.bag = self.out / 'bag'
+        if self.bag.exists():
+            raise ConfigError(f'output {self.bag} exists; choose another --out')
+        self.session = GraphSession(self.params, self.out, graph.LIVE_NODES)
+        self.plans_sent = 0
+        self.worst_channel: int | None = None
+        self.verdicts: list[dict[str, Any]] = []
+        self.phase_log: list[dict[str, Any]] = []
+        self.show_progress = not args.no_progress
+
+    def execute(self, lease: DomainLease) -> dict[str, Any]:
+        s = self.session
+        s.start(lease, {'recorder.bag_path': str(self.bag.resolve())})
+        s.wait_ready()
+        progress = Progress(self.scenario.duration_s, self.show_progress)
+        wall0 = time.monotonic()
+        try:
+            self.run_phases(progress)
+            s.sync('finish', self.scenario.duration_s, ('calibrator', 'noise_estimator'))
+        finally:
+            progress.close()
+        wall = time.monotonic() - wall0
+        counts = s.collect_counts({'/maneuver/plan': self.plans_sent})
+        return {'wall_s': wall, 'counts': counts}
+
+    def send_plan(self, index: int) -> None:
+        from aist_selfdiag import wire
+
+        ph = self.scenario.phases[index]
+        nominal = fog_params(self.params).nominal_axes
+        axes_used = []
+        slews = []
+        for sl in ph.slews:
+            ax = resolve_axis(sl, self.worst_channel, ph.fallback_axis, nominal)
+            axes_used.append(list(ax))
+            slews.append(wire.make('aist_selfdiag_msgs/msg/Slew', kind=sl.kind,
+                                   axis=wire.vector3(ax), angle_rad=sl.angle_deg * DEG,
+                                   rate_rad_s=sl.rate_deg_s * DEG, dwell_s=sl.dwell_s))
+        plan = wire.make(
+            'aist_selfdiag_msgs/msg/ManeuverPlan',
+            header=wire.Header(stamp=wire.stamp(int(round(ph.start_s * 1e9))),
+                               frame_id='body'),
+            phase=ph.name, phase_index=index, t_start=ph.start_s, t_end=ph.end_s,
+            start_delay_s=ph.start_delay_s, slews=slews)
+        self.session.plan_pub.publish(wire.to_bytes(plan))
+        self.plans_sent += 1
+        self.phase_log.append({'name': ph.name, 'start_s': ph.start_s, 'end_s': ph.end_s,
+                               'slew_axes_body': axes_used})
+
+    def run_phases(self, progress: Progress) -> None:
+        s = self.session
+        deadline_s = num(self.params, 'sim.lockstep_deadline_s')
+        for i, ph in enumerate(self.scenario.phases):
+            if ph.needs_verdict:
+                self.worst_channel = self.decide_worst_channel(ph.start_s)
+            if ph.apply_calibration:
+                s.sync('apply_calibration', ph.start_s, ('calibrator',))
+            self.send_plan(i)
+            seq = s.command('run_until', ph.end_s)
+            s.last_progress_wall = time.monotonic()
+            while True:
+                st = s.status.get('dynamics')
+                if st is not None and st.seq == seq and st.state == 'reached':
+                    break
+                s.spin(0.1)
+                progress.update(s.progress_time, ph.name)
+                if time.monotonic() - s.last_progress_wall > deadline_s:
+                    raise RunFailed(f'no progress for {deadline_s:g} s at sim time '
+                                    f'{s.progress_time:.1f} s (phase {ph.name})')
+            progress.update(ph.end_s, ph.name)
+
     def decide_worst_channel(self, t: float) -> int | None:
         """The channel the self-diagnosis reports worst at simulated time t."""
-        if 'calibrator' not in self.nodes:
+        s = self.session
+        if 'calibrator' not in s.nodes:
             return None
-        self.sync('sync', t, ('calibrator',))
+        s.sync('sync', t, ('calibrator',))
         t_ns = int(round(t * 1e9))
         deadline = time.monotonic() + 5.0
-        while t_ns not in self.diagnostics and time.monotonic() < deadline:
-            self.spin(0.05)
-        msg = self.diagnostics.get(t_ns)
+        while t_ns not in s.diagnostics and time.monotonic() < deadline:
+            s.spin(0.05)
+        msg = s.diagnostics.get(t_ns)
         if msg is None:
             return None
         levels, mismatch = [], []
@@ -277,55 +374,152 @@ class Run:
                               'worst_channel': worst})
         return worst
 
-    def collect_counts(self, timeout: float = 60.0) -> dict[str, Any]:
-        """Ask every node for its counts until the recorder has recorded all of them."""
-        deadline = time.monotonic() + timeout
-        while True:
-            self.reports.clear()
-            self.command('report')
-            t_ask = time.monotonic()
-            wanted = {'recorder', *self.nodes}
-            while not wanted <= set(self.reports) and time.monotonic() - t_ask < 5.0:
-                self.spin(0.05)
-            published = {'/maneuver/plan': self.plans_sent}
-            for n in self.nodes:
-                published.update(self.reports.get(n, {}))
-            recorded = self.reports.get('recorder', {})
-            if wanted <= set(self.reports) and all(
-                    recorded.get(t, -1) == c for t, c in published.items()):
-                return {'published': published, 'recorded': recorded}
-            if time.monotonic() > deadline:
-                missing = {t: (c, recorded.get(t)) for t, c in published.items()
-                           if recorded.get(t) != c}
-                raise RunFailed(f'recorder did not record every message: {missing}')
-            self.spin(0.2)
+    def write_outputs(self, result: dict[str, Any]) -> None:
+        from aist_selfdiag.figures import make_figures
+        from aist_selfdiag.report import build_report, markdown, print_table, public
 
-    def shutdown(self) -> None:
-        self.stopping = True
-        if getattr(self, 'node', None) is not None:
-            try:
-                self.command('shutdown')
-                for _ in range(5):
-                    self.executor.spin_once(timeout_sec=0.02)
-            except Exception:  # noqa: BLE001 - context may already be gone
-                pass
-        wait_all(self.procs, 10.0)
-        for p in self.procs:
-            p.stop()
-        if getattr(self, 'node', None) is not None:
-            import rclpy
+        report = build_report(self.bag, self.params, self.scenario,
+                              wall_time_s=result['wall_s'], counts=result['counts'],
+                              phases=self.phase_log, verdicts=self.verdicts)
+        report['processes'] = self.session.usage()
+        (self.out / 'report.json').write_text(json.dumps(public(report), indent=2))
+        figures = make_figures(report, self.out / 'figures')
+        (self.out / 'report.md').write_text(markdown(report, figures, self.out))
+        print_table(report, self.out)
 
-            self.node.destroy_node()
-            if rclpy.ok():
-                rclpy.shutdown()
-            self.node = None
+
+class ReplayRun:
+    """A recorded bag through the player and the calibrator alone."""
+
+    def __init__(self, args: argparse.Namespace):
+        from aist_selfdiag.bag_input import open_bag
+
+        self.params = load_params(args.params)
+        fog_params(self.params)
+        self.bag_path = args.replay
+        self.imu_topic, self.attitude_topic = args.imu_topic, args.attitude_topic
+        self.bag = open_bag(args.replay)
+        self.bag.check(self.imu_topic, self.attitude_topic)
+        self.has_phases = self.bag.topics.get('/maneuver/phase') == \
+            'aist_selfdiag_msgs/msg/ManeuverPhase'
+        stamps = [ev[1] for ev in self.bag.samples(
+            self.imu_topic, self.attitude_topic,
+            '/maneuver/phase' if self.has_phases else None)]
+        self.t_first = stamps[0] * 1e-9 if stamps else 0.0
+        self.t_last = stamps[-1] * 1e-9 if stamps else 0.0
+        self.rates = self.bag.rates()
+        self.gyro_period_ns = self.bag.periods_ns()[0]
+        self.out = args.out or default_out()
+        self.session = GraphSession(self.params, self.out, graph.REPLAY_NODES)
+        self.session.progress_node = 'calibrator'
+        self.show_progress = not args.no_progress
+
+    def execute(self, lease: DomainLease) -> dict[str, Any]:
+        s = self.session
+        s.start(lease, {
+            'replay.bag': str(Path(self.bag_path).resolve()),
+            'replay.imu_topic': self.imu_topic,
+            'replay.attitude_topic': self.attitude_topic,
+            'replay.use_phases': self.has_phases,
+            'calibrator.replay': True,
+            'calibrator.use_markers': self.has_phases,
+            'calibrator.gyro_period_ns': int(self.gyro_period_ns),
+        })
+        s.wait_ready()
+        progress = Progress(max(self.t_last - self.t_first, 1.0), self.show_progress,
+                            self.t_first)
+        wall0 = time.monotonic()
+        deadline_s = num(self.params, 'sim.lockstep_deadline_s')
+        try:
+            s.command('run_until', math.inf)
+            s.last_progress_wall = time.monotonic()
+            while not (s.status.get('player') and s.status['player'].state == 'done'):
+                s.spin(0.05)
+                progress.update(s.progress_time, 'replay')
+                if time.monotonic() - s.last_progress_wall > deadline_s:
+                    raise RunFailed(f'replay made no progress for {deadline_s:g} s')
+            t_end = s.status['player'].sim_time
+            s.sync('finish', t_end, ('calibrator',))
+            progress.update(t_end, 'replay')
+        finally:
+            progress.close()
+        wall = time.monotonic() - wall0
+        counts = s.collect_counts({})
+        deadline = time.monotonic() + 5.0
+        while len({m.method for m in s.results if _stamp_s(m) >= t_end}) < 2 \
+                and time.monotonic() < deadline:
+            s.spin(0.05)
+        return {'wall_s': wall, 'counts': counts, 't_end': t_end}
+
+    def write_outputs(self, result: dict[str, Any]) -> None:
+        from aist_selfdiag.report import calibration_dict
+
+        final: dict[str, Any] = {}
+        for msg in self.session.results:
+            final[msg.method] = msg
+        if not final:
+            raise RunFailed('the calibrator published no result')
+        summary = self.bag.summary()
+        span = self.t_last - self.t_first
+        doc = {
+            'source': str(self.bag_path),
+            'imu_topic': self.imu_topic, 'attitude_topic': self.attitude_topic,
+            'gyro_hz': self.rates[0], 'attitude_hz': self.rates[1],
+            'segments_from': 'maneuver_phase' if self.has_phases else 'data',
+            'bag': summary,
+            'wall_time_s': result['wall_s'],
+            'real_time_factor': span / result['wall_s'] if result['wall_s'] > 0 else None,
+            'calibration': {m: calibration_dict(msg) for m, msg in final.items()},
+        }
+        for cal in doc['calibration'].values():
+            cal['source'] = str(self.bag_path)
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / 'calibration.json').write_text(json.dumps(doc, indent=2))
+        print(replay_table(doc, self.out))
+
+
+def _stamp_s(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def replay_table(doc: dict[str, Any], out: Path) -> str:
+    """The replay's summary on the terminal."""
+    from aist_selfdiag.mismatch import RAD2DEG
+
+    lines = [f"replay of {doc['source']}: gyro {doc['gyro_hz']:.3g} Hz, star tracker "
+             f"{doc['attitude_hz']:.3g} Hz, segments from {doc['segments_from']}"]
+    rtf = doc.get('real_time_factor')
+    if rtf:
+        lines.append(f"{doc['wall_time_s']:.1f} wall s, real-time factor {rtf:.0f}x")
+    skipped = {k: v for k, v in {**doc['bag'].get('skipped', {}),
+                                 **doc['bag'].get('flagged', {})}.items() if v}
+    if skipped:
+        lines.append('skipped or flagged: ' + ', '.join(f'{k} {v}' for k, v in skipped.items()))
+    lines += ['', f"{'estimate (±1σ)':<32}{'1':>17}{'2':>17}{'3':>17}"]
+    rows = [('scale factor error (ppm)', 'scale_factor_error', 1e6, None),
+            ('bias (deg/h)', 'bias_rad_s', RAD2DEG * 3600.0, None),
+            ('alpha (arcsec)', 'misalignment_rad', RAD2DEG * 3600.0, 0),
+            ('beta (arcsec)', 'misalignment_rad', RAD2DEG * 3600.0, 1)]
+    for label, key, k, col in rows:
+        for method, cal in doc['calibration'].items():
+            est, sig = cal[key], cal['sigma'][key]
+            if col is not None:
+                est, sig = [r[col] for r in est], [r[col] for r in sig]
+            cells = ''.join(
+                f'{"-":>17}' if e is None else
+                (f'{e * k:10.2f} ±{s * k:5.2f}' if s is not None else f'{e * k:10.2f}')
+                .rjust(17) for e, s in zip(est, sig))
+            lines.append(f"{method + ' ' + label:<32}{cells}")
+    lines.append(f'\noutput: {out}/calibration.json')
+    return '\n'.join(lines)
 
 
 class Progress:
     """A progress bar over simulated time with phase and real-time factor."""
 
-    def __init__(self, total_s: float, enabled: bool):
+    def __init__(self, total_s: float, enabled: bool, t0_s: float = 0.0):
         self.t0 = time.monotonic()
+        self.offset = t0_s
         self.bar = None
         if enabled:
             from tqdm import tqdm
@@ -336,24 +530,27 @@ class Progress:
         self.last = 0.0
 
     def update(self, sim_time: float, phase: str) -> None:
-        if self.bar is None or sim_time <= self.last:
+        done = sim_time - self.offset
+        if self.bar is None or done <= self.last:
             return
         wall = time.monotonic() - self.t0
-        self.bar.update(sim_time - self.last)
-        self.last = sim_time
-        self.bar.set_postfix_str(f'{phase}, RTF {sim_time / max(wall, 1e-9):.0f}x',
-                                 refresh=False)
+        self.bar.update(done - self.last)
+        self.last = done
+        self.bar.set_postfix_str(f'{phase}, RTF {done / max(wall, 1e-9):.0f}x', refresh=False)
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+            self.bar = None
 
 
 def main(argv: list[str] | None = None) -> int:
+    from aist_selfdiag.bag_input import BagError
+
     args = parse_args(argv)
     try:
-        run = Run(args)
-    except ConfigError as exc:
+        run = ReplayRun(args) if args.replay is not None else LiveRun(args)
+    except (ConfigError, BagError) as exc:
         print(f'run_all.py: {exc}', file=sys.stderr)
         return EXIT_USAGE
 
@@ -362,58 +559,28 @@ def main(argv: list[str] | None = None) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     lease = None
-    progress = None
-    code = EXIT_OK
-    message = ''
-    wall0 = time.monotonic()
-    counts: dict[str, Any] = {}
+    code, message = EXIT_OK, ''
+    result: dict[str, Any] = {}
     try:
         lease = DomainLease(args.domain_id)
-        run.start(lease)
-        run.wait_ready()
-        progress = Progress(run.scenario.duration_s, not args.no_progress)
-        wall0 = time.monotonic()
-        run.run_phases(progress)
-        run.sync('sync', run.scenario.duration_s, ('calibrator', 'noise_estimator'))
-        wall = time.monotonic() - wall0
-        progress.close()
-        counts = run.collect_counts()
+        result = run.execute(lease)
     except Interrupted as exc:
         code, message = exc.exit_code, f'interrupted by {exc}'
-    except RunFailed as exc:
-        code, message = EXIT_FAILED, str(exc)
-    except RuntimeError as exc:
+    except (RunFailed, RuntimeError) as exc:
         code, message = EXIT_FAILED, str(exc)
     finally:
-        if progress is not None:
-            progress.close()
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        run.shutdown()
+        run.session.shutdown()
         if lease is not None:
             lease.release()
         for s, h in old.items():
             signal.signal(s, h)
+    if code == EXIT_OK:
+        try:
+            run.write_outputs(result)
+        except RunFailed as exc:
+            code, message = EXIT_FAILED, str(exc)
     if code != EXIT_OK:
         print(f'run_all.py: {message}', file=sys.stderr)
-        return code
-    from aist_selfdiag.figures import make_figures
-    from aist_selfdiag.report import build_report, markdown, print_table, public
-
-    report = build_report(run.bag, run.params, run.scenario, wall_time_s=wall,
-                          counts=counts, phases=run.phase_log, verdicts=run.verdicts)
-    import resource
-
-    own = resource.getrusage(resource.RUSAGE_SELF)
-    report['processes'] = {p.name: p.usage for p in run.procs}
-    report['processes']['orchestrator'] = {'cpu_s': own.ru_utime + own.ru_stime,
-                                           'max_rss_mb': own.ru_maxrss / 1024.0}
-    (run.out / 'report.json').write_text(json.dumps(public(report), indent=2))
-    figures = make_figures(report, run.out / 'figures')
-    (run.out / 'report.md').write_text(markdown(report, figures, run.out))
-    print_table(report, run.out)
-    return EXIT_OK
-
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
+    return code

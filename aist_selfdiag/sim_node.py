@@ -127,6 +127,13 @@ class SimNode(Node):
     def on_command(self, cmd: SimCommand) -> None:
         """Commands other than report/shutdown; subclasses override."""
 
+    def has_work(self) -> bool:
+        """True while the node has work to do between messages (see ``work``)."""
+        return False
+
+    def work(self) -> None:
+        """A slice of work between spins, for nodes that produce without input (player)."""
+
     def on_report(self) -> None:
         """Called before the counts are reported (e.g. to flush)."""
 
@@ -149,7 +156,8 @@ def run_node(factory: Callable[[], SimNode]) -> None:
         node = factory()
         executor = LeanExecutor(node)
         while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.5)
+            executor.spin_once(timeout_sec=0.0 if node.has_work() else 0.5)
+            node.work()
     except KeyboardInterrupt:
         code = 130
     except ConfigError as exc:

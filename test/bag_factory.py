@@ -44,7 +44,7 @@ def foreign_fog(gyro_hz: float = 50.0) -> FogParams:
         bias_rad_s=np.array([-3.5, 2.5, 5.0]) * DEG_H,
         bias_instability_rad_s=np.full(3, 0.02 * DEG_H),
         bias_correlation_time_s=3600.0,
-        arw_rad_rt_s=np.full(3, 0.004 * DEG_RT_H),
+        arw_rad_rt_s=np.full(3, 0.003 * DEG_RT_H),  # the datasheet noise: weights match
         rate_hz=gyro_hz,
     )
 

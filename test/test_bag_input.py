@@ -118,7 +118,7 @@ def test_bare_mcap_reads_like_the_directory(bags):
     (StoragePlugin.MCAP, CompressionMode.STORAGE),  # zstd chunks
     (StoragePlugin.MCAP, CompressionMode.MESSAGE),
     (StoragePlugin.MCAP, CompressionMode.FILE),
-])
+], ids=['sqlite3', 'zstd-chunks', 'message-compression', 'file-compression'])
 def test_other_storage_and_compression(bags, tmp_path, storage, compression):
     case = bags('good')
     bf.write_streams(tmp_path / 'bag', bf.run_streams(case.run, 3), storage=storage,
@@ -296,3 +296,38 @@ def test_any_cut_or_damage_is_read_or_a_bag_error(bags, tmp_path):
             read_all(f)
         except BagError as err:
             assert_one_line(err)
+
+
+def test_damaged_sqlite_and_metadata_are_bag_errors(bags, tmp_path):
+    case = bags('good')
+    db = tmp_path / 'db'
+    bf.write_streams(db, bf.run_streams(case.run, 3), storage=StoragePlugin.SQLITE3)
+    (db / 'db.db3').write_bytes(b'not sqlite' * 1000)
+    with pytest.raises(BagError) as err:
+        read_all(db)
+    assert_one_line(err.value, 'cannot read bag')
+    meta = tmp_path / 'meta'
+    bf.write_streams(meta, bf.run_streams(case.run, 3))
+    (meta / 'metadata.yaml').write_text('rosbag2_bagfile_information: [1, 2\n')
+    with pytest.raises(BagError) as err:
+        read_all(meta)
+    assert_one_line(err.value, 'unreadable metadata.yaml')
+    gone = tmp_path / 'gone'
+    bf.write_streams(gone, bf.run_streams(case.run, 3))
+    bf.mcap_file(gone).unlink()
+    with pytest.raises(BagError) as err:
+        read_all(gone)
+    assert_one_line(err.value, 'missing', 'gone.mcap')
+
+
+def test_rates_follow_the_checked_topics(tmp_path):
+    fast = bf.small_run(gyro_hz=100.0, st_hz=10.0, hold0_s=12.0, plan=())
+    slow = bf.small_run(gyro_hz=20.0, st_hz=2.0, hold0_s=12.0, plan=())
+    streams = [*bf.run_streams(fast, 3), *bf.run_streams(slow, 4, '/imu2', '/st2')]
+    bf.write_streams(tmp_path / 'bag', streams)
+    bag = open_bag(tmp_path / 'bag')
+    bag.check(IMU_T, ATT_T)
+    assert bag.rates() == (100.0, 10.0)
+    bag.check('/imu2', '/st2')
+    assert bag.rates() == (20.0, 2.0)
+    assert bag.summary()['imu_topic'] == '/imu2'

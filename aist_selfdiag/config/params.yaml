@@ -81,3 +81,7 @@
 
     # --- noise estimator -----------------------------------------------------------------
     noise.estimate_period_s: 10.0             # /noise/estimate
+
+    # --- replay ----------------------------------------------------------------------------
+    replay.window_s: 30.0                     # the player stays this far ahead of the
+                                              # calibrator, in bag time (flow control)

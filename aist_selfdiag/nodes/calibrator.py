@@ -10,7 +10,10 @@ every result period, so the bias's slow wander is followed), the estimates on
 
 Samples are processed strictly in stamp order (gyro, then segment start, then star
 tracker at equal stamps), and only once every earlier sample of every stream is known to
-have arrived, so the output never depends on arrival order.
+have arrived, so the output never depends on arrival order. Live, the sample grid and the
+per-control-instant /maneuver/phase say what has arrived; in replay (any rates, from the
+player) a sample waits for a later sample of the other stream, and the player's "done"
+lets the last ones through. Without /maneuver/phase the segments come from the data.
 """
 
 from __future__ import annotations
@@ -22,18 +25,19 @@ import numpy as np
 from geometry_msgs.msg import QuaternionStamped
 from sensor_msgs.msg import Imu
 
-from aist_selfdiag import wire
+from aist_selfdiag import graph, wire
 from aist_selfdiag.config import Timing, fog_params, num, star_tracker_params
 from aist_selfdiag.gyro_calibration import (
     CalibrationEstimate,
     LsqCalibrator,
     PaperCalibrator,
+    SegmentDetector,
     identity_estimate,
 )
 from aist_selfdiag.self_diagnosis import LEVEL_NAMES, ChannelMonitor, DiagnosisThresholds
 from aist_selfdiag.sim_node import SimNode, run_node
 from aist_selfdiag.stamps import from_msg
-from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand
+from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand, SimStatus
 
 DEG = math.pi / 180.0
 RAD2DEG = 180.0 / math.pi
@@ -61,7 +65,10 @@ class CalibratorNode(SimNode):
         fog = fog_params(p)
         st = star_tracker_params(p)
         self.nominal = fog.nominal_axes
-        self.dt = self.timing.dt
+        self.replay = bool(p.get('calibrator.replay', False))
+        self.use_markers = bool(p.get('calibrator.use_markers', True))
+        self.dt = (int(p['calibrator.gyro_period_ns']) / 1e9 if self.replay
+                   else self.timing.dt)
         self.lsq = LsqCalibrator(fog.nominal_axes, fog.arw_rad_rt_s, fog.bias_instability_rad_s,
                                  fog.bias_correlation_time_s, st.sigma_cross_rad,
                                  st.sigma_about_rad, st.boresight_body)
@@ -70,6 +77,10 @@ class CalibratorNode(SimNode):
                                      st.sigma_about_rad, st.boresight_body)
         self.sigma_datasheet = fog.arw_rad_rt_s * math.sqrt(fog.rate_hz)
         self.monitor = ChannelMonitor(fog.nominal_axes, self.sigma_datasheet, thresholds(p))
+        self.detector = None
+        if not self.use_markers:
+            self.detector = SegmentDetector(fog.nominal_axes, on_open=self._detected_open,
+                                            on_segment=self.paper.add_segment)
         self.applied: CalibrationEstimate = identity_estimate(fog.nominal_axes)
         self.is_applied = False
         self._set_output_covariance()
@@ -82,6 +93,10 @@ class CalibratorNode(SimNode):
         self.marker_end_ns = -1
         self.segment_key: tuple[int, int] | None = None
         self.done_gyro_ns = 0
+        self.drain_ns: int | None = None    # 'finish': everything up to here, no waiting
+        self.received = 0
+        self.input_total: int | None = None  # replay: what the player says it sent
+        self.next_out: dict[str, int] = {}
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
         self.tracking = bool(p.get('calibrator.track_after_apply', True))
         self.diag_ns = int(round(num(p, 'calibrator.diagnostics_period_s') * 1e9))
@@ -91,12 +106,23 @@ class CalibratorNode(SimNode):
         self.pub_result = self.publisher('/calibration/result')
         self.pub_diag = self.publisher('/diagnostics')
         self.send_status('ready', 0, 0)
-        self.subscribe('/maneuver/phase', ManeuverPhase, self.on_phase)
+        if self.use_markers:
+            self.subscribe('/maneuver/phase', ManeuverPhase, self.on_phase)
+        if self.replay:
+            self.create_subscription(SimStatus, graph.STATUS_TOPIC, self.on_status,
+                                     graph.CONTROL_QOS)
         self.subscribe('/fog/imu', Imu, self.on_imu)
         self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star)
         self.imu_msg = wire.make('sensor_msgs/msg/Imu')
         self.imu_msg.header.frame_id = 'body'
         self.imu_msg.linear_acceleration_covariance[0] = -1.0
+
+    def expected_publishers(self, name: str) -> int:
+        return 1
+
+    def _detected_open(self, kind: str, t0_s: float) -> None:
+        self.paper.open_segment(kind, t0_s)
+        self.monitor.begin_segment(kind, int(round(t0_s * 1e9)))
 
     def _set_output_covariance(self) -> None:
         g_inv = np.linalg.inv(self.applied.measurement_matrix)
@@ -108,6 +134,7 @@ class CalibratorNode(SimNode):
         w = msg.angular_velocity
         self.gyro.append((t, np.array((w.x, w.y, w.z))))
         self.gyro_latest = t
+        self.received += 1
         self.process()
 
     def on_star(self, msg: QuaternionStamped) -> None:
@@ -115,6 +142,7 @@ class CalibratorNode(SimNode):
         q = msg.quaternion
         self.star.append((t, np.array((q.x, q.y, q.z, q.w))))
         self.star_latest = t
+        self.received += 1
         self.process()
 
     def on_phase(self, msg: ManeuverPhase) -> None:
@@ -126,10 +154,16 @@ class CalibratorNode(SimNode):
                                   np.array((a.x, a.y, a.z)), msg.t_end))
         self.marker_ns = from_msg(msg.header.stamp)
         self.marker_end_ns = max(self.marker_ns, int(round(msg.t_end * 1e9)))
+        self.received += 1
         self.process()
 
+    def on_status(self, msg: SimStatus) -> None:
+        if msg.node == 'player' and msg.state == 'done':
+            self.input_total = int(msg.steps)
+            self.fire_checkpoints()
+
     def on_command(self, cmd: SimCommand) -> None:
-        if cmd.command in ('apply_calibration', 'sync'):
+        if cmd.command in ('apply_calibration', 'sync', 'finish'):
             t = int(round(cmd.t_end * 1e9))
             self.checkpoints.append((t, cmd.seq, cmd.command))
             self.checkpoints.sort()
@@ -137,14 +171,27 @@ class CalibratorNode(SimNode):
 
     # --- ordering -----------------------------------------------------------------------
     def _ready(self, t: int, kind: int) -> bool:
+        """Whether every earlier sample of every stream has arrived (see module doc)."""
+        if self.drain_ns is not None and t <= self.drain_ns:
+            return True
+        marked = not self.use_markers or (
+            t <= self.marker_end_ns if kind == GYRO
+            else t < self.marker_end_ns or self.marker_ns >= t)
         if kind == GYRO:
-            return (self.star_latest >= self.timing.last_st_stamp(t - 1)
-                    and t <= self.marker_end_ns)
+            if self.replay:  # any rate: wait for a later attitude sample
+                return self.star_latest >= t and marked
+            return self.star_latest >= self.timing.last_st_stamp(t - 1) and marked
         if kind == SEGMENT:
-            return self.gyro_latest >= t - t % self.timing.step_ns
-        return self.gyro_latest >= t and (t < self.marker_end_ns or self.marker_ns >= t)
+            return self.gyro_latest >= (t if self.replay else t - t % self.timing.step_ns)
+        return self.gyro_latest >= t and marked
 
     def process(self) -> None:
+        """Handle every queued sample that may go now, then any command waiting on it."""
+        self._drain_ready()
+        if self.checkpoints:
+            self.fire_checkpoints()
+
+    def _drain_ready(self) -> None:
         while True:
             heads = []
             if self.gyro:
@@ -183,15 +230,28 @@ class CalibratorNode(SimNode):
             m.orientation_covariance = self.lsq.attitude_covariance.reshape(-1)
         self.pub_imu(m)
         self.done_gyro_ns = t
-        if t % self.diag_ns == 0:
+        if self.detector is not None:
+            self.detector.add_gyro(t, reading, self.dt)
+        if self._due('diagnostics', t, self.diag_ns):
             self.publish_diagnostics(t)
-        if t % self.result_ns == 0:
+        if self._due('result', t, self.result_ns):
             if self.is_applied and self.tracking:
                 self.apply(self.lsq.estimate())
             self.publish_results(t)
-        if t % self.status_ns == 0:
+        if self._due('status', t, self.status_ns):
             self.send_status('running', 0, t)
         self.fire_checkpoints()
+
+    def _due(self, what: str, t: int, period: int) -> bool:
+        """True once per period: at its multiples (live grid) or first sample past them."""
+        nxt = self.next_out.get(what)
+        if nxt is None:
+            nxt = (t // period) * period if t % period == 0 else (t // period + 1) * period
+        if t < nxt:
+            self.next_out[what] = nxt
+            return False
+        self.next_out[what] = (t // period + 1) * period
+        return True
 
     def handle_segment(self, t0: int, kind: str, axis: np.ndarray, t_end: float) -> None:
         self.paper.add_segment(kind, t0 * 1e-9, t_end, axis)
@@ -200,13 +260,39 @@ class CalibratorNode(SimNode):
     def handle_star(self, t: int, q: np.ndarray) -> None:
         self.lsq.add_star_tracker(t, q)
         self.paper.add_star_tracker(t, q)
+        if self.detector is not None:
+            self.detector.add_star_tracker(t, q)
         n = float(np.linalg.norm(q))
         if abs(n - 1.0) < 1e-3:
             self.monitor.add_star_tracker(t, q / n)
 
+    def _input_complete(self, t: int) -> bool:
+        """Every sample up to t has arrived (replay: all the player sent)."""
+        if self.replay:
+            return self.input_total is not None and self.received >= self.input_total
+        return (self.gyro_latest >= t - t % self.timing.step_ns
+                and self.star_latest >= self.timing.last_st_stamp(t))
+
     def fire_checkpoints(self) -> None:
-        while self.checkpoints and self.checkpoints[0][0] <= self.done_gyro_ns:
-            t, seq, command = self.checkpoints.pop(0)
+        while self.checkpoints:
+            t, seq, command = self.checkpoints[0]
+            if command == 'finish':
+                if not self._input_complete(t):
+                    return
+                self.checkpoints.pop(0)
+                self.drain_ns = max(t, self.gyro_latest, self.star_latest)
+                self._drain_ready()
+                if self.detector is not None:
+                    self.detector.finish()
+                self.monitor.finish()
+                t = max(t, self.done_gyro_ns)
+                self.publish_results(t)
+                self.publish_diagnostics(t)
+                self.send_status('finished', seq, t)
+                continue
+            if t > self.done_gyro_ns:
+                return
+            self.checkpoints.pop(0)
             if command == 'apply_calibration':
                 self.is_applied = True
                 self.apply(self.lsq.estimate())

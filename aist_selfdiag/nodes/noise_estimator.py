@@ -63,6 +63,7 @@ class NoiseEstimatorNode(SimNode):
         self.calibration = (fog.nominal_axes.copy(), np.zeros(3))  # identity: M, b
         self.first_switch = True
         self.checkpoints: list[tuple[int, int]] = []
+        self.finish_seqs: set[int] = set()
         self.done_ns = 0
         self.estimate_ns = int(round(num(p, 'noise.estimate_period_s') * 1e9))
         self.status_ns = int(round(num(p, 'sim.follower_status_period_s') * 1e9))
@@ -106,7 +107,9 @@ class NoiseEstimatorNode(SimNode):
         t = int(round(cmd.t_end * 1e9))
         if cmd.command == 'apply_calibration':
             self.apply_ns.append(t)
-        elif cmd.command == 'sync':
+        elif cmd.command in ('sync', 'finish'):
+            if cmd.command == 'finish':
+                self.finish_seqs.add(cmd.seq)
             self.checkpoints.append((t, cmd.seq))
             self.fire_checkpoints()
 
@@ -182,7 +185,7 @@ class NoiseEstimatorNode(SimNode):
         while self.checkpoints and self.checkpoints[0][0] <= self.done_ns:
             t, seq = self.checkpoints.pop(0)
             self.publish_estimate(t)
-            self.send_status('synced', seq, t)
+            self.send_status('finished' if seq in self.finish_seqs else 'synced', seq, t)
 
     def publish_estimate(self, t: int) -> None:
         m = self.moments
