@@ -23,6 +23,7 @@ from collections import deque
 
 import numpy as np
 from geometry_msgs.msg import QuaternionStamped
+from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import Imu
 
 from aist_selfdiag import graph, wire
@@ -95,6 +96,7 @@ class CalibratorNode(SimNode):
         self.done_gyro_ns = 0
         self.drain_ns: int | None = None    # 'finish': everything up to here, no waiting
         self.received = 0
+        self.reported = -1
         self.input_total: int | None = None  # replay: what the player says it sent
         self.next_out: dict[str, int] = {}
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
@@ -111,6 +113,9 @@ class CalibratorNode(SimNode):
         if self.replay:
             self.create_subscription(SimStatus, graph.STATUS_TOPIC, self.on_status,
                                      graph.CONTROL_QOS)
+            self._tick_done = -1
+            self.create_timer(0.1, self._report_waiting,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.subscribe('/fog/imu', Imu, self.on_imu)
         self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star)
         self.imu_msg = wire.make('sensor_msgs/msg/Imu')
@@ -190,6 +195,15 @@ class CalibratorNode(SimNode):
         self._drain_ready()
         if self.checkpoints:
             self.fire_checkpoints()
+
+    def _report_waiting(self) -> None:
+        """Replay: blocked on a sample still to come (a gap in one stream longer than the
+        player's window), say that everything sent has arrived, so that it sends more."""
+        if (self.done_gyro_ns == self._tick_done and self.received != self.reported
+                and (self.gyro or self.star)):
+            self.reported = self.received
+            self.send_status('waiting', 0, self.done_gyro_ns, self.received)
+        self._tick_done = self.done_gyro_ns
 
     def _drain_ready(self) -> None:
         while True:

@@ -3,14 +3,16 @@
 Publishes the bag's raw messages unchanged, in stamp order, on /fog/imu and
 /star_tracker/attitude (and /maneuver/phase when the bag has it), with /clock driven from
 the stamps. It runs as fast as the calibrator consumes: it stays at most
-replay.window_s of bag time ahead of the calibrator's reported progress, so nothing
-queues up or is dropped. When every message is out it says so on /sim/status, with the
+replay.window_s of bag time ahead of the calibrator's reported progress (or sends on when
+the calibrator says it holds everything sent and still waits), so nothing queues up or
+is dropped. When every message is out it says so on /sim/status, with the
 number of messages sent.
 """
 
 from __future__ import annotations
 
 from geometry_msgs.msg import QuaternionStamped
+from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import Imu
 
 from aist_selfdiag import graph, wire
@@ -38,6 +40,7 @@ class PlayerNode(SimNode):
         self.clock_ns = int(round(num(p, 'sim.clock_period_s') * 1e9))
         self.next_clock = None
         self.progress_ns = -1
+        self.consumer_has = 0  # messages the calibrator says it holds while it waits
         self.running = False
         self.done_sent = False
         self.pub = {
@@ -50,6 +53,7 @@ class PlayerNode(SimNode):
         self._clock = wire.make('rosgraph_msgs/msg/Clock')
         self.create_subscription(SimStatus, graph.STATUS_TOPIC, self.on_status,
                                  graph.CONTROL_QOS)
+        self.create_timer(0.5, self.repeat_done, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def raw_publisher(self, name: str, msg_class: type):
         """Publishes already-serialised CDR bytes, counted."""
@@ -67,6 +71,8 @@ class PlayerNode(SimNode):
     def on_status(self, msg: SimStatus) -> None:
         if msg.node == 'calibrator':
             self.progress_ns = max(self.progress_ns, int(round(msg.sim_time * 1e9)))
+            if msg.state == 'waiting':
+                self.consumer_has = max(self.consumer_has, int(msg.steps))
 
     def on_command(self, cmd: SimCommand) -> None:
         if cmd.command == 'run_until':
@@ -75,12 +81,20 @@ class PlayerNode(SimNode):
     def has_work(self) -> bool:
         return self.running and not self.done_sent and self._allowed()
 
+    def repeat_done(self) -> None:
+        """Say 'done' again now and then, in case a reader's queue dropped it."""
+        if self.done_sent:
+            self.finish()
+
     def _allowed(self) -> bool:
         if self.next >= len(self.events):
             return True
         t0 = self.events[0][1]
         t = self.events[self.next][1]
-        return t - max(self.progress_ns, t0) <= self.window_ns
+        # Within the window ahead of the calibrator; or it has all that was sent and
+        # still waits (a gap in one stream longer than the window).
+        return (t - max(self.progress_ns, t0) <= self.window_ns
+                or self.consumer_has >= self.next)
 
     def work(self) -> None:
         if not self.running or self.done_sent:
