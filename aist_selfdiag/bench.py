@@ -35,6 +35,20 @@ def run_once(scenario: str, seed: int, out: Path) -> dict[str, Any]:
     }
 
 
+def replay_once(bag: Path, out: Path) -> dict[str, Any]:
+    """One replay of a bag; its figures, from calibration.json."""
+    proc = subprocess.run([sys.executable, str(RUN_ALL), '--replay', str(bag), '--out',
+                           str(out), '--no-progress'], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f'replay: {proc.stderr.strip().splitlines()[-1:]}')
+    doc = json.loads((out / 'calibration.json').read_text())
+    msgs = sum(doc['bag']['samples'].values())
+    span = doc['real_time_factor'] * doc['wall_time_s']
+    return {'sim_s': span, 'wall_s': doc['wall_time_s'], 'rtf': doc['real_time_factor'],
+            'messages': msgs, 'messages_per_s': msgs / doc['wall_time_s'],
+            'processes': doc.get('processes', {})}
+
+
 def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Medians over runs, per quantity and per node."""
     med = {k: statistics.median(r[k] for r in runs)
@@ -68,10 +82,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--runs', type=int, default=3)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--json', type=Path, default=None, help='also write the figures here')
+    ap.add_argument('--replay', action='store_true',
+                    help='replay the paper scenario\'s bag (recorded first unless --bag)')
+    ap.add_argument('--bag', type=Path, default=None, help='with --replay: the bag to replay')
     args = ap.parse_args(argv)
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix='aist_bench_') as tmp:
-        for name in args.scenarios.split(','):
+        if args.replay:
+            bag = args.bag
+            if bag is None:
+                print('recording the paper scenario for the replay ...', file=sys.stderr)
+                run_once('paper', args.seed, Path(tmp) / 'paper_for_replay')
+                bag = Path(tmp) / 'paper_for_replay' / 'bag'
+            runs = []
+            for i in range(args.runs):
+                runs.append(replay_once(bag, Path(tmp) / f'replay{i}'))
+                print(f'replay run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
+            results['replay'] = summarise(runs)
+            print(table(f'replay of {bag}', results['replay']), flush=True)
+            args.scenarios = ''
+        for name in filter(None, args.scenarios.split(',')):
             runs = []
             for i in range(args.runs):
                 runs.append(run_once(name, args.seed, Path(tmp) / f'{name}{i}'))

@@ -15,7 +15,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from aist_selfdiag.gyro_calibration import qconj, qlog, qmul
 
 DEG = math.pi / 180.0
 OK, WARN, ERROR = 0, 1, 2
@@ -50,7 +51,7 @@ class ChannelStatus:
 class _Segment:
     kind: str
     t0_ns: int
-    q_anchor: Rotation | None = None
+    q_anchor: list[float] | None = None  # inverse of the segment's first attitude
     t_anchor_ns: int = 0
     theta: np.ndarray = field(default_factory=lambda: np.zeros(3))
     sums: np.ndarray = field(default_factory=lambda: np.zeros((5, 3)))  # n, t, d, tt, td
@@ -97,11 +98,11 @@ class ChannelMonitor:
         s = self.seg
         if s is None:
             return
-        rot = Rotation.from_quat(q)
+        q = [float(x) for x in q]
         if s.q_anchor is None:
-            s.q_anchor, s.t_anchor_ns = rot, t_ns
+            s.q_anchor, s.t_anchor_ns = qconj(q), t_ns
             return
-        ref = self.e0 @ (s.q_anchor.inv() * rot).as_rotvec()
+        ref = self.e0 @ np.array(qlog(qmul(s.q_anchor, q)))
         d = s.theta - ref
         t = (t_ns - s.t_anchor_ns) * 1e-9
         s.sums += np.array([np.ones(3), np.full(3, t), d, np.full(3, t * t), t * d])

@@ -130,7 +130,7 @@ class CalibratorNode(SimNode):
         self.monitor.begin_segment(kind, int(round(t0_s * 1e9)))
 
     def _set_output_covariance(self) -> None:
-        g_inv = np.linalg.inv(self.applied.measurement_matrix)
+        self.g_inv = g_inv = np.linalg.inv(self.applied.measurement_matrix)
         self.out_cov = (g_inv @ np.diag(self.sigma_datasheet ** 2) @ g_inv.T).reshape(-1)
 
     # --- inputs -----------------------------------------------------------------------
@@ -229,7 +229,7 @@ class CalibratorNode(SimNode):
     def handle_gyro(self, t: int, reading: np.ndarray) -> None:
         self.lsq.add_gyro(t, reading, self.dt)
         self.paper.add_gyro(t, reading, self.dt)
-        body = self.applied.correct(reading)
+        body = self.g_inv @ (reading - self.applied.bias_rad_s)
         self.monitor.add_gyro(t, body, self.dt)
         m = self.imu_msg
         m.header.stamp = wire.stamp(t)

@@ -34,6 +34,7 @@ from aist_selfdiag.stamps import from_msg
 from aist_selfdiag_msgs.msg import CalibrationResult, SimCommand
 
 MIN_SAMPLES_FOR_VARIANCE = 100
+VARIANCE_EVERY = 10  # samples between updates of the filter's measurement variance
 
 
 class NoiseEstimatorNode(SimNode):
@@ -137,7 +138,7 @@ class NoiseEstimatorNode(SimNode):
                                               (t - self.timing.step_ns / 2) * 1e-9)
         rate, sigma = self.filter.step(z, self.dt, tau, h, external)
         self.moments.update(z - rate)
-        if self.moments.n >= MIN_SAMPLES_FOR_VARIANCE:
+        if self.moments.n >= MIN_SAMPLES_FOR_VARIANCE and self.moments.n % VARIANCE_EVERY == 0:
             var = self.moments.variance
             if np.all(var > 0):
                 self.filter.set_measurement_variance(var)
