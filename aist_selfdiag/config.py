@@ -34,6 +34,11 @@ def default_params_path() -> Path:
     return Path(str(resources.files('aist_selfdiag') / 'config' / 'params.yaml'))
 
 
+def one_line(exc: BaseException) -> str:
+    """An exception's message on one line (YAML errors span several)."""
+    return ' '.join(str(exc).split())
+
+
 def read_params_file(path: str | Path) -> dict[str, Any]:
     """Flat parameter dict from a ROS params file (``/**`` or any node section)."""
     path = Path(path)
@@ -41,13 +46,16 @@ def read_params_file(path: str | Path) -> dict[str, Any]:
         doc = yaml.safe_load(path.read_text())
     except OSError as exc:
         raise ConfigError(f'cannot read parameters file {path}: {exc.strerror}') from None
+    except UnicodeDecodeError:
+        raise ConfigError(f'parameters file {path} is not a text file') from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f'parameters file {path} is not valid YAML: {exc}') from None
+        raise ConfigError(f'parameters file {path} is not valid YAML: {one_line(exc)}') from None
     if not isinstance(doc, dict):
         raise ConfigError(f'parameters file {path}: expected "/**: ros__parameters:"')
     flat: dict[str, Any] = {}
     for section in doc.values():
-        if not isinstance(section, dict) or 'ros__parameters' not in section:
+        if not isinstance(section, dict) or 'ros__parameters' not in section \
+                or not isinstance(section['ros__parameters'] or {}, dict):
             raise ConfigError(f'parameters file {path}: expected "/**: ros__parameters:"')
         flat.update(_flatten(section['ros__parameters'] or {}))
     return flat

@@ -33,6 +33,7 @@ from aist_selfdiag.config import (
 )
 from aist_selfdiag.processes import DomainLease, NodeProcess, wait_all
 from aist_selfdiag.scenario import Scenario, load_scenario, resolve_axis
+from aist_selfdiag.validation import validate_params
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 STARTUP_TIMEOUT_S = 60.0
@@ -272,6 +273,7 @@ class LiveRun:
     def __init__(self, args: argparse.Namespace):
         overrides = {} if args.seed is None else {'sim__seed': int(args.seed)}
         self.params = load_params(args.params, **overrides)
+        validate_params(self.params)
         self.timing = Timing(self.params)
         self.scenario: Scenario = load_scenario(
             args.scenario, num(self.params, 'controller.default_rate_deg_s'))
@@ -395,6 +397,7 @@ class ReplayRun:
         from aist_selfdiag.bag_input import open_bag
 
         self.params = load_params(args.params)
+        validate_params(self.params)
         fog_params(self.params)
         self.bag_path = args.replay
         self.imu_topic, self.attitude_topic = args.imu_topic, args.attitude_topic
@@ -470,6 +473,7 @@ class ReplayRun:
             'wall_time_s': result['wall_s'],
             'real_time_factor': span / result['wall_s'] if result['wall_s'] > 0 else None,
             'calibration': {m: calibration_dict(msg) for m, msg in final.items()},
+            'processes': self.session.usage(),
         }
         for cal in doc['calibration'].values():
             cal['source'] = str(self.bag_path)
@@ -582,5 +586,35 @@ def main(argv: list[str] | None = None) -> int:
         except RunFailed as exc:
             code, message = EXIT_FAILED, str(exc)
     if code != EXIT_OK:
+        write_partial_report(run, code, message)
         print(f'run_all.py: {message}', file=sys.stderr)
     return code
+
+
+def write_partial_report(run: LiveRun | ReplayRun, code: int, message: str) -> None:
+    """What is known of a run that did not finish: why, how far, and what the bag holds."""
+    out = run.session.out
+    if not out.exists():
+        return
+    doc: dict[str, Any] = {
+        'status': 'interrupted' if code >= 128 else 'failed', 'exit_code': code,
+        'message': message, 'sim_time_s': run.session.progress_time,
+        'processes': run.session.usage(),
+    }
+    bag = getattr(run, 'bag', None)
+    if isinstance(bag, Path) and bag.exists():
+        try:
+            from rosbags.highlevel import AnyReader
+
+            from aist_selfdiag.bag_types import typestore
+
+            with AnyReader([bag], default_typestore=typestore()) as reader:
+                counts: dict[str, int] = {}
+                for c in reader.connections:
+                    counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+                doc['messages'] = counts
+                doc['bag_end_s'] = reader.end_time * 1e-9 if counts else None
+        except Exception as exc:  # noqa: BLE001 - report what can be reported
+            doc['bag_error'] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    name = 'report.json' if isinstance(run, LiveRun) else 'calibration.json'
+    (out / name).write_text(json.dumps(doc, indent=2))

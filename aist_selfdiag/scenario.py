@@ -10,7 +10,7 @@ from typing import Any
 
 import yaml
 
-from aist_selfdiag.config import ConfigError
+from aist_selfdiag.config import ConfigError, one_line
 
 AXES = {'X': (1.0, 0.0, 0.0), 'Y': (0.0, 1.0, 0.0), 'Z': (0.0, 0.0, 1.0)}
 PHASE_KEYS = {'name', 'start_s', 'end_s', 'start_delay_s', 'slews', 'fallback_axis',
@@ -77,17 +77,23 @@ def load_scenario(name_or_file: str, default_rate_deg_s: float = 1.0) -> Scenari
         doc = yaml.safe_load(path.read_text())
     except OSError as exc:
         raise ConfigError(f'cannot read scenario {path}: {exc.strerror}') from None
+    except UnicodeDecodeError:
+        raise ConfigError(f'scenario {path} is not a text file') from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f'scenario {path} is not valid YAML: {exc}') from None
-    if not isinstance(doc, dict) or not isinstance(doc.get('phases'), list):
-        raise ConfigError(f'scenario {path}: needs a "phases" list')
+        raise ConfigError(f'scenario {path} is not valid YAML: {one_line(exc)}') from None
+    if not isinstance(doc, dict) or not isinstance(doc.get('phases'), list) \
+            or not doc['phases']:
+        raise ConfigError(f'scenario {path}: needs a "phases" list of at least one phase')
     phases = []
     t = 0.0
     for i, ph in enumerate(doc['phases']):
         phases.append(_phase(ph, i, t, default_rate_deg_s))
         t = phases[-1].end_s
-    duration = float(doc.get('duration_s', t))
-    if abs(duration - t) > 1e-9:
+    try:
+        duration = float(doc.get('duration_s', t))
+    except (TypeError, ValueError):
+        raise ConfigError(f'scenario {path}: duration_s must be a number') from None
+    if not abs(duration - t) <= 1e-9:
         raise ConfigError(f'scenario {path}: duration_s {duration:g} differs from the end '
                           f'of the last phase {t:g}')
     return Scenario(name=str(doc.get('name', path.stem)), duration_s=duration,
@@ -112,10 +118,18 @@ def _phase(ph: Any, i: int, t_prev: float, default_rate: float) -> Phase:
         raise ConfigError(f'{where}: needs end_s') from None
     except (TypeError, ValueError):
         raise ConfigError(f'{where}: start_s, end_s, start_delay_s must be numbers') from None
-    if abs(start - t_prev) > 1e-9:
-        raise ConfigError(f'{where}: starts at {start:g} s, previous phase ends at {t_prev:g} s')
+    if not abs(start - t_prev) <= 1e-9:
+        raise ConfigError(f'{where}: starts at {start:g} s, '
+                          + ('the first phase must start at 0 s' if i == 0 else
+                             f'previous phase ends at {t_prev:g} s'))
     if not (math.isfinite(end) and end > start):
-        raise ConfigError(f'{where}: end_s must be after start_s')
+        raise ConfigError(f'{where}: end_s {end:g} must be after start_s {start:g}')
+    if not 0.0 <= delay <= end - start:
+        raise ConfigError(f'{where}: start_delay_s must be from 0 to the phase length')
+    if not isinstance(ph.get('apply_calibration', False), bool):
+        raise ConfigError(f'{where}: apply_calibration must be true or false')
+    if not isinstance(ph.get('slews') or [], list):
+        raise ConfigError(f'{where}: slews must be a list')
     fallback = str(ph.get('fallback_axis', 'Z')).upper()
     if fallback not in AXES:
         raise ConfigError(f'{where}: fallback_axis must be X, Y or Z')
@@ -134,19 +148,23 @@ def _slew(s: Any, where: str, default_rate: float) -> SlewSpec:
     kind = str(s.get('kind', 'axis'))
     if kind not in ('axis', 'return'):
         raise ConfigError(f'{where}: kind must be "axis" or "return"')
+    if kind == 'return' and 'axis' in s:
+        raise ConfigError(f'{where}: a return slew takes no axis')
     axis = str(s.get('axis', '')).upper() if kind == 'axis' else ''
     if kind == 'axis' and axis not in ('X', 'Y', 'Z', 'WORST'):
-        raise ConfigError(f'{where}: axis must be X, Y, Z or worst')
+        raise ConfigError(f'{where}: axis must be X, Y, Z or worst, not {s.get("axis")!r}')
     try:
         angle = float(s.get('angle_deg', 0.0))
         rate = float(s.get('rate_deg_s', default_rate))
         dwell = float(s.get('dwell_s', 0.0))
     except (TypeError, ValueError):
         raise ConfigError(f'{where}: angle_deg, rate_deg_s, dwell_s must be numbers') from None
-    if not rate > 0:
-        raise ConfigError(f'{where}: rate_deg_s must be positive')
-    if dwell < 0:
-        raise ConfigError(f'{where}: dwell_s must not be negative')
+    if not math.isfinite(angle):
+        raise ConfigError(f'{where}: angle_deg must be finite')
+    if not (rate > 0 and math.isfinite(rate)):
+        raise ConfigError(f'{where}: rate_deg_s must be positive and finite')
+    if not (dwell >= 0 and math.isfinite(dwell)):
+        raise ConfigError(f'{where}: dwell_s must be finite and not negative, has {dwell:g}')
     return SlewSpec(kind=kind, axis='worst' if axis == 'WORST' else axis, angle_deg=angle,
                     rate_deg_s=rate, dwell_s=dwell)
 

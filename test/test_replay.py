@@ -5,10 +5,9 @@ from __future__ import annotations
 import json
 import math
 
+import bag_factory
 import numpy as np
 import pytest
-
-import bag_factory
 from conftest import run_all
 
 TOPICS = ('--imu-topic', bag_factory.IMU_TOPIC, '--attitude-topic', bag_factory.ATTITUDE_TOPIC)

@@ -1,0 +1,131 @@
+"""Interruptions, crashed nodes and concurrent runs: clean stops, readable bags, no orphans."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import ROOT, RUN_ALL, run_all
+from rosbags.highlevel import AnyReader
+from test_determinism import bag_messages
+
+from aist_selfdiag.bag_types import typestore
+
+
+def children(pid: int) -> list[int]:
+    """PIDs whose parent is pid (from /proc)."""
+    out = []
+    for d in Path('/proc').iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / 'stat').read_text()
+            except OSError:
+                continue
+            ppid = int(stat.rsplit(')', 1)[1].split()[1])
+            if ppid == pid:
+                out.append(int(d.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return False
+    return stat.rsplit(')', 1)[1].split()[0] != 'Z'
+
+
+def start_quick(out: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
+                             'quick', '--seed', '5', '--out', str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def cmdline(pid: int) -> str:
+    return Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()
+
+
+def wait_running(proc: subprocess.Popen, timeout: float = 90.0) -> list[int]:
+    """Wait until the simulation is well under way (the dynamics has worked for a few CPU
+    seconds beyond its start-up); the node PIDs."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        kids = children(proc.pid)
+        dyn = [k for k in kids if 'aist_selfdiag.nodes.dynamics' in cmdline(k)]
+        if len(kids) >= 7 and dyn and cpu_s(dyn[0]) > 3.0:
+            return kids
+        time.sleep(0.2)
+    proc.kill()
+    raise AssertionError('the run did not start')
+
+
+def bag_end_s(bag: Path) -> tuple[int, float]:
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        n = sum(c.msgcount for c in reader.connections)
+        return n, reader.end_time * 1e-9
+
+
+@pytest.mark.parametrize('sig,code', [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_stops_cleanly_and_keeps_the_bag(sig, code, tmp_path):
+    out = tmp_path / 'run'
+    proc = start_quick(out)
+    kids = wait_running(proc)
+    os.kill(proc.pid, sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == code, stderr
+    assert 'Traceback' not in stderr
+    assert len([ln for ln in stderr.splitlines() if ln.strip()]) == 1
+    n, end = bag_end_s(out / 'bag')
+    assert n > 0 and 0 < end < 1560.0          # messages up to the signal, not the whole run
+    report = json.loads((out / 'report.json').read_text())
+    assert report['status'] == 'interrupted' and report['exit_code'] == code
+    assert sum(report['messages'].values()) == n
+    time.sleep(0.5)
+    assert not [k for k in kids if alive(k)], 'node processes survived'
+
+
+def test_killed_node_is_named_and_the_run_stops(tmp_path):
+    out = tmp_path / 'run'
+    proc = start_quick(out)
+    kids = wait_running(proc)
+    fog = [k for k in kids if 'aist_selfdiag.nodes.fog ' in cmdline(k)]
+    assert len(fog) == 1
+    t0 = time.monotonic()
+    os.kill(fog[0], signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 1, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'fog' in lines[0] and 'Traceback' not in stderr
+    # noticed within 5 s (the stop of the others takes a moment more)
+    assert time.monotonic() - t0 < 5.0 + 12.0
+    n, _ = bag_end_s(out / 'bag')
+    assert n > 0
+    time.sleep(0.5)
+    assert not [k for k in kids if alive(k)], 'node processes survived'
+
+
+def test_two_runs_at_once_do_not_hear_each_other(quick_seed7, tmp_path):
+    assert quick_seed7.proc.returncode == 0
+    procs = [subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
+                               'quick', '--seed', seed, '--out', str(tmp_path / f'both{seed}')],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for seed in ('7', '8')]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    alone8 = run_all('--scenario', 'quick', '--seed', '8', '--out', str(tmp_path / 'alone8'))
+    assert alone8.returncode == 0, alone8.stderr
+    assert bag_messages(tmp_path / 'both7' / 'bag') == bag_messages(quick_seed7.bag)
+    assert bag_messages(tmp_path / 'both8' / 'bag') == bag_messages(tmp_path / 'alone8' / 'bag')
