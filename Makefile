@@ -6,7 +6,7 @@
 #   make run        the paper scenario (ARGS="--seed 3 --out runs/x" to pass options)
 #   make test       the whole test suite (what .ci/run calls); PYTEST_ARGS=... to add flags
 #   make lint       ruff check
-#   make bench      the quick scenario, timed (ARGS=... as for run)
+#   make bench      scripts/bench.py: quick and paper, 3 runs each (ARGS="--replay" ...)
 #   make clean      remove .venv, build/ and caches (runs/ is kept)
 
 PYTHON3 ?= python3
@@ -70,11 +70,7 @@ lint: venv
 	$(VENV)/bin/ruff check .
 
 bench: venv
-	@start=$$(date +%s.%N); \
-	$(PY) scripts/run_all.py --scenario quick --out runs/bench $(ARGS); rc=$$?; \
-	end=$$(date +%s.%N); \
-	echo "bench: quick scenario, $$($(PYTHON3) -c "print(f'{$$end - $$start:.2f}')") s wall (exit $$rc)"; \
-	exit $$rc
+	$(PY) scripts/bench.py $(ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
