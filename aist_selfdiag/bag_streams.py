@@ -33,6 +33,7 @@ def read_streams(bag: Path, topics: dict[str, str]) -> Streams:
     (into arrays) or 'messages' (the deserialised messages, into ``messages``).
 
     /maneuver/phase is always read into ``phases``; ``counts`` holds every topic's count.
+    Arrays are sized from the bag's counts up front, so memory stays near the data's size.
     """
     out = Streams()
     with AnyReader([Path(bag)], default_typestore=typestore()) as reader:
@@ -40,11 +41,17 @@ def read_streams(bag: Path, topics: dict[str, str]) -> Streams:
             out.counts[c.topic] = out.counts.get(c.topic, 0) + c.msgcount
         wanted = [c for c in reader.connections if c.topic in topics
                   or c.topic == '/maneuver/phase']
-        acc: dict[str, tuple[list[int], list]] = {t: ([], []) for t in topics
-                                                   if topics[t] != 'messages'}
+        arrays: dict[str, list] = {}
+        for t, kind in topics.items():
+            if kind != 'messages':
+                n = out.counts.get(t, 0)
+                arrays[t] = [np.zeros(n, np.int64),
+                             np.zeros((n, 4 if kind == 'quaternion' else 3)), 0]
+        deserialize = reader.deserialize
         for conn, _t, raw in reader.messages(connections=wanted):
-            msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == '/maneuver/phase':
+            msg = deserialize(raw, conn.msgtype)
+            topic = conn.topic
+            if topic == '/maneuver/phase':
                 a = msg.axis_body
                 out.phases.append({
                     'stamp': _stamp(msg.header) * 1e-9,
@@ -54,27 +61,25 @@ def read_streams(bag: Path, topics: dict[str, str]) -> Streams:
                     'axis_body': [a.x, a.y, a.z], 'angle_rad': msg.angle_rad,
                     'rate_rad_s': msg.rate_rad_s})
                 continue
-            kind = topics[conn.topic]
+            kind = topics[topic]
             if kind == 'messages':
-                out.messages.setdefault(conn.topic, []).append(msg)
+                out.messages.setdefault(topic, []).append(msg)
                 continue
-            ts, vs = acc[conn.topic]
-            ts.append(_stamp(msg.header))
+            acc = arrays[topic]
+            k = acc[2]
+            acc[0][k] = _stamp(msg.header)
             if kind == 'imu':
                 w = msg.angular_velocity
-                vs.append((w.x, w.y, w.z))
+                acc[1][k] = (w.x, w.y, w.z)
             elif kind == 'vector3':
                 w = msg.vector
-                vs.append((w.x, w.y, w.z))
+                acc[1][k] = (w.x, w.y, w.z)
             else:
                 q = msg.quaternion
-                vs.append((q.x, q.y, q.z, q.w))
-    for t, (ts, vs) in acc.items():
-        if topics[t] == 'messages':
-            continue
-        width = 4 if topics[t] == 'quaternion' else 3
-        out.series[t] = (np.asarray(ts, dtype=np.int64),
-                         np.asarray(vs, dtype=float).reshape(-1, width))
+                acc[1][k] = (q.x, q.y, q.z, q.w)
+            acc[2] = k + 1
+    for t, (ts, vs, k) in arrays.items():
+        out.series[t] = (ts[:k], vs[:k])
     out.phases = segments_from_markers(out.phases)
     return out
 
