@@ -449,7 +449,21 @@ def _decode(raw: list[bytes], msgtype: str, topic: str) -> tuple[np.ndarray, np.
 
 
 def _decode_fixed(raw: list[bytes], msgtype: str) -> tuple[np.ndarray, np.ndarray] | None:
-    size = len(raw[0])
+    """Vectorised decoding of same-size messages, in blocks so the copy stays small."""
+    block = 8192
+    parts = []
+    for i in range(0, len(raw), block):
+        part = _decode_fixed_block(raw[i:i + block], msgtype, len(raw[0]))
+        if part is None:
+            return None
+        parts.append(part)
+    if not parts:
+        return None
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def _decode_fixed_block(raw: list[bytes], msgtype: str,
+                        size: int) -> tuple[np.ndarray, np.ndarray] | None:
     if size < 16 or any(len(r) != size for r in raw):
         return None
     buf = np.frombuffer(b''.join(raw), dtype=np.uint8).reshape(len(raw), size)

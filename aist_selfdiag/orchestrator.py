@@ -100,6 +100,7 @@ class GraphSession:
         self.seq = 0
         self.node = None
         self.stopping = False
+        self._rss_sampled = 0.0
 
     def start(self, lease: DomainLease, extra: dict[str, Any]) -> None:
         import rclpy
@@ -170,6 +171,11 @@ class GraphSession:
     def spin(self, seconds: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=seconds)
         self.check_children()
+        now = time.monotonic()
+        if now - self._rss_sampled > 1.0:
+            self._rss_sampled = now
+            for p in self.procs:
+                p.sample_peak_rss()
 
     def check_children(self) -> None:
         for p in self.procs:
@@ -241,12 +247,14 @@ class GraphSession:
         import resource
 
         own = resource.getrusage(resource.RUSAGE_SELF)
-        out = {p.name: p.usage for p in self.procs}
+        out = {p.name: {**(p.usage or {}), 'max_rss_mb': p.peak_rss_mb} for p in self.procs}
         out['orchestrator'] = {'cpu_s': own.ru_utime + own.ru_stime,
                                'max_rss_mb': own.ru_maxrss / 1024.0}
         return out
 
     def shutdown(self) -> None:
+        for p in self.procs:
+            p.sample_peak_rss()
         self.stopping = True
         if self.node is not None:
             try:
@@ -412,6 +420,8 @@ class ReplayRun:
         self.t_last = stamps[-1] * 1e-9 if stamps else 0.0
         self.rates = self.bag.rates()
         self.gyro_period_ns = self.bag.periods_ns()[0]
+        self.bag_summary = self.bag.summary()
+        self.bag = None  # the player reads it again; the nodes fork from a small process
         self.out = args.out or default_out()
         self.session = GraphSession(self.params, self.out, graph.REPLAY_NODES)
         self.session.progress_node = 'calibrator'
@@ -462,7 +472,7 @@ class ReplayRun:
             final[msg.method] = msg
         if not final:
             raise RunFailed('the calibrator published no result')
-        summary = self.bag.summary()
+        summary = self.bag_summary
         span = self.t_last - self.t_first
         doc = {
             'source': str(self.bag_path),

@@ -61,6 +61,21 @@ class NodeProcess:
         self.pid = self.proc.pid
 
         self.usage: dict[str, float] | None = None
+        self.peak_rss_mb = 0.0
+
+    def sample_peak_rss(self) -> None:
+        """Record the process's own peak RSS (VmHWM, since its exec) while it runs.
+
+        The rusage of a reaped child is no good for this: a forked child starts with its
+        parent's high-water mark.
+        """
+        try:
+            for line in Path(f'/proc/{self.pid}/status').read_text().splitlines():
+                if line.startswith('VmHWM:'):
+                    self.peak_rss_mb = max(self.peak_rss_mb, int(line.split()[1]) / 1024.0)
+                    return
+        except OSError:
+            pass
 
     def poll(self) -> int | None:
         """Exit code once the process has ended (reaped with its resource usage)."""
@@ -73,8 +88,7 @@ class NodeProcess:
         if pid == 0:
             return None
         self.proc.returncode = os.waitstatus_to_exitcode(status)
-        self.usage = {'cpu_s': ru.ru_utime + ru.ru_stime,
-                      'max_rss_mb': ru.ru_maxrss / 1024.0}
+        self.usage = {'cpu_s': ru.ru_utime + ru.ru_stime}
         return self.proc.returncode
 
     def wait(self, timeout: float) -> int | None:

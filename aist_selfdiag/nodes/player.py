@@ -34,8 +34,12 @@ class PlayerNode(SimNode):
         imu, att = p['replay.imu_topic'], p['replay.attitude_topic']
         bag.check(imu, att)
         phase_topic = '/maneuver/phase' if p.get('replay.use_phases', True) else None
-        self.events = list(bag.samples(imu, att, phase_topic))
-        self.next = 0
+        # Stream the events (kind, stamp, ..., raw) with one of lookahead, not a list.
+        self.events = bag.samples(imu, att, phase_topic)
+        self.head = next(self.events, None)
+        self.t0 = self.head[1] if self.head is not None else 0
+        self.last_t = self.t0
+        self.next = 0  # events sent
         self.window_ns = int(round(num(p, 'replay.window_s') * 1e9))
         self.clock_ns = int(round(num(p, 'sim.clock_period_s') * 1e9))
         self.next_clock = None
@@ -87,10 +91,10 @@ class PlayerNode(SimNode):
             self.finish()
 
     def _allowed(self) -> bool:
-        if self.next >= len(self.events):
+        if self.head is None:
             return True
-        t0 = self.events[0][1]
-        t = self.events[self.next][1]
+        t0 = self.t0
+        t = self.head[1]
         # Within the window ahead of the calibrator; or it has all that was sent and
         # still waits (a gap in one stream longer than the window).
         return (t - max(self.progress_ns, t0) <= self.window_ns
@@ -99,16 +103,17 @@ class PlayerNode(SimNode):
     def work(self) -> None:
         if not self.running or self.done_sent:
             return
-        events, pub = self.events, self.pub
+        pub = self.pub
         for _ in range(BURST):
-            if self.next >= len(events):
+            if self.head is None:
                 self.finish()
                 return
             if not self._allowed():
                 return
-            ev = events[self.next]
+            ev = self.head
+            self.head = next(self.events, None)
             self.next += 1
-            t = ev[1]
+            t = self.last_t = ev[1]
             if self.next_clock is None:
                 self.next_clock = (t // self.clock_ns + 1) * self.clock_ns
             while t >= self.next_clock:
@@ -121,8 +126,7 @@ class PlayerNode(SimNode):
         self.done_sent = True
         sent = sum(self.counts.get(t, 0) for t in ('/fog/imu', '/star_tracker/attitude',
                                                    '/maneuver/phase'))
-        last = self.events[-1][1] if self.events else 0
-        self.send_status('done', 0, last, sent)
+        self.send_status('done', 0, self.last_t, sent)
 
 
 def main() -> None:
