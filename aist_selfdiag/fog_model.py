@@ -91,7 +91,8 @@ class FogModel:
     """Sampled FOG triad; each call draws 6 normals (3 bias drive, 3 white noise) in order.
 
     The Gauss-Markov bias starts from its stationary distribution (3 normals drawn at
-    construction) and is propagated exactly as an AR(1) process per sample.
+    construction) and is propagated exactly as an AR(1) process per sample. white_noise
+    holds the last sample's white-noise part (rad/s), which a noise-increase fault scales.
     """
 
     def __init__(self, params: FogParams, rng: np.random.Generator) -> None:
@@ -105,6 +106,7 @@ class FogModel:
         z0 = rng.standard_normal(3)
         self._gm_on = self._tau > 0.0 and bool(np.any(self._sigma_gm > 0.0))
         self._bias_gm = self._sigma_gm * z0 if self._gm_on else np.zeros(3)
+        self.white_noise = np.zeros(3)
 
     @property
     def bias_now(self) -> np.ndarray:
@@ -119,6 +121,7 @@ class FogModel:
             drive = self._sigma_gm * math.sqrt(1.0 - phi * phi)
             self._bias_gm = phi * self._bias_gm + drive * z[:3]
         noise = self._arw * z[3:] / math.sqrt(dt)
+        self.white_noise = noise
         return self.matrix @ mean_omega_body + self._bias_const + self._bias_gm + noise
 
 

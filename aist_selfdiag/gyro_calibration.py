@@ -230,6 +230,44 @@ def physical_to_linear(scale_factor_error: np.ndarray, misalignment_rad: np.ndar
     return (1.0 + k)[:, None] * np.column_stack([cb * ca, cb * sa, sb])
 
 
+class AttitudeRate:
+    """Body rate from recent star-tracker attitudes: rotvec(q_a^-1 (x) q_b) / (t_b - t_a),
+    b the newest sample and a the latest one at least window_s before it (or the oldest
+    kept), rad/s in the body frame.
+
+    Its variance per axis u (unit, body) is 2 u^T R u / T^2 from the two end attitudes (R
+    their error covariance, T = t_b - t_a) plus (accel T / 2)^2 for the lag of the
+    window's centre behind its end at an angular acceleration accel_rad_s2.
+    """
+
+    def __init__(self, cov_st: np.ndarray, window_s: float = 1.0,
+                 accel_rad_s2: float = math.radians(0.1)) -> None:
+        self._r = np.asarray(cov_st, dtype=float)
+        self._window_ns = _s_to_ns(window_s)
+        self._accel = float(accel_rad_s2)
+        self._samples: deque[tuple[int, list[float]]] = deque()
+        self.rate = np.zeros(3)  # last rate computed (held while fewer than two samples)
+        self.span_s = 0.0
+
+    def add(self, t_ns: int, q: list[float]) -> None:
+        """A valid unit attitude (x, y, z, w) at t_ns (in stamp order)."""
+        self._samples.append((t_ns, q))
+        while len(self._samples) > 2 and self._samples[1][0] <= t_ns - self._window_ns:
+            self._samples.popleft()
+        if len(self._samples) >= 2:
+            (ta, qa), (tb, qb) = self._samples[0], self._samples[-1]
+            self.span_s = (tb - ta) * 1e-9
+            self.rate = np.array(qlog(qmul(qconj(qa), qb))) / self.span_s
+
+    def variance(self, axis: np.ndarray) -> float:
+        """Variance (rad/s)^2 of the rate along a unit body axis (large before two samples)."""
+        if self.span_s <= 0.0:
+            return math.radians(1.0) ** 2
+        u = np.asarray(axis, dtype=float)
+        return float(2.0 * u @ self._r @ u / self.span_s**2
+                     + (0.5 * self._accel * self.span_s) ** 2)
+
+
 # LSQ parameter layout (12,): s_1..3, b_1..3, m_1..3, n_1..3 with c_i = (1 + s_i, m_i, n_i):
 # the coefficients of the design's linear model (to first order s = dk, m = alpha, n = beta).
 _S, _B, _M, _N = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
@@ -262,6 +300,16 @@ class LsqCalibrator:
     (weak against the datasheet-class errors). The reported bias sigma is
     sqrt(P_bb + sigma_bi^2): the uncertainty of the constant part of the bias, since the data
     cannot tell the Gauss-Markov wander (stationary sigma_bi) from the constant.
+
+    exclude_channel(j) (a faulty FOG) stops using channel j's readings from then on: its
+    four parameters keep their last estimate and sigma (their covariance with everything
+    else is dropped, so no update moves them), and the propagation takes the body rate
+    along e0_j from the star tracker instead (AttitudeRate over reference_window_s), i.e.
+    row j of G becomes e0_j and reading j the reference rate along it; the gyro-noise
+    entry of channel j becomes that rate's variance times the update interval, so the
+    attitude about e0_j follows the star tracker and the healthy channels' parameters are
+    estimated as before (their readings still need the rate about e0_j through their
+    misalignment).
     """
 
     def __init__(
@@ -275,6 +323,7 @@ class LsqCalibrator:
         st_boresight_body: np.ndarray,
         prior_sigma: dict | None = None,
         max_span_s: float = 1.0,
+        reference_window_s: float = 1.0,
     ) -> None:
         self.nominal_axes = np.asarray(nominal_axes, dtype=float)
         self._arw2 = (np.asarray(arw_rad_rt_s, dtype=float) * np.ones(3)) ** 2
@@ -323,18 +372,80 @@ class LsqCalibrator:
         self.samples = 0
         self.updates = 0
         self.skipped: dict[str, int] = {}
+        self.excluded: tuple[int, ...] = ()  # channels whose readings are no longer used
+        self._ref = AttitudeRate(self._r_st, reference_window_s)
+        self._ref_reading = [0.0, 0.0, 0.0]  # e0_j . reference rate, per channel
+        self._t_update: int | None = None  # time of the last star-tracker update
+        self._ref_tau = 0.2  # s between the last two updates (bounded)
         self._refresh()
+
+    def __setstate__(self, state: dict) -> None:
+        """Copies (copy.deepcopy) get their own views of P and W again."""
+        self.__dict__.update(state)
+        self._p_diag = self._P.reshape(-1)[::16]
+        self._w = self._w4.reshape(12, 12)
 
     # --- parameter-dependent quantities ------------------------------------------------
     def _refresh(self) -> None:
         """G^-1, bias, transition partials W and gyro noise N for the current parameters."""
         p = self._p
-        gi = inv3(self._g0 + (self._lin @ p).reshape(3, 3))
+        if not self.excluded:
+            gi = inv3(self._g0 + (self._lin @ p).reshape(3, 3))
+            self._gi = gi.ravel().tolist()
+            self._b = p[_B].tolist()
+            # W[3 m + j, c] = -G^-1[j, c mod 3] mrow[m, c]: the transition block -G^-1 M_m.
+            np.multiply((-gi)[None, :, self._col_channel], self._mrow[:, None, :],
+                        out=self._w4)
+            self._noise = (gi * self._arw2) @ gi.T  # rad^2/s per s of propagation
+            return
+        g = self._g0 + (self._lin @ p).reshape(3, 3)
+        b = p[_B].tolist()
+        arw2 = self._arw2.copy()
+        for j in self.excluded:  # see the class doc
+            g[j] = self._g0[j]
+            b[j] = 0.0
+            arw2[j] = self._ref.variance(self._g0[j]) * self._ref_tau
+        self._ref_reading = (self._g0 @ self._ref.rate).tolist()
+        gi = inv3(g)
         self._gi = gi.ravel().tolist()
-        self._b = p[_B].tolist()
-        # W[3 m + j, c] = -G^-1[j, c mod 3] mrow[m, c]: the transition block -G^-1 M_m.
+        self._b = b
         np.multiply((-gi)[None, :, self._col_channel], self._mrow[:, None, :], out=self._w4)
-        self._noise = (gi * self._arw2) @ gi.T  # rad^2/s per s of propagation
+        for j in self.excluded:
+            self._w4[:, :, j::3] = 0.0
+        self._noise = (gi * arw2) @ gi.T
+
+    def _used(self, y: list) -> list:
+        """The reading with the excluded channels replaced by the reference rate."""
+        if not self.excluded:
+            return y
+        y = list(y)
+        for j in self.excluded:
+            y[j] = self._ref_reading[j]
+        return y
+
+    def exclude_channel(self, channel: int) -> None:
+        """From now on channel's (0-2) readings are not used and its parameters frozen."""
+        j = int(channel)
+        if j in self.excluded:
+            return
+        self._propagate()
+        idx = [3 + j, 6 + j, 9 + j, 12 + j]
+        P = self._P
+        block = P[np.ix_(idx, idx)].copy()
+        P[idx, :] = 0.0
+        P[:, idx] = 0.0
+        P[np.ix_(idx, idx)] = block
+        self.excluded = tuple(sorted(self.excluded + (j,)))
+        self._refresh()
+
+    @property
+    def reference_rate(self) -> np.ndarray:
+        """Body rate from the recent star-tracker attitudes (rad/s; zeros before two)."""
+        return self._ref.rate.copy()
+
+    def reference_variance(self, axis: np.ndarray) -> float:
+        """Variance of reference_rate along a unit body axis, (rad/s)^2."""
+        return self._ref.variance(axis)
 
     def _skip(self, reason: str) -> None:
         self.skipped[reason] = self.skipped.get(reason, 0) + 1
@@ -386,12 +497,18 @@ class LsqCalibrator:
         n = 1.0 / math.sqrt(x * x + y * y + zq * zq + w * w)
         self._q0 = [x * n, y * n, zq * n, w * n]
         self._p += dx[3:]
+        self._ref.add(self._t_ns, q)
+        if self._t_update is not None:
+            self._ref_tau = min(max((self._t_ns - self._t_update) * 1e-9, 1e-3), 1.0)
+        self._t_update = self._t_ns
         self._refresh()
         self.updates += 1
 
     def _init(self, t_ns: int, q: list[float]) -> None:
         self._q0 = list(q)
         self._t_ns = t_ns
+        self._ref.add(t_ns, q)
+        self._t_update = t_ns
         self._P[:3, :3] = self._r_st
         self._P[:3, 3:] = 0.0
         self._P[3:, :3] = 0.0
@@ -408,6 +525,7 @@ class LsqCalibrator:
             self._skip("gyro_before_init")
             return
         y = reading.tolist() if isinstance(reading, np.ndarray) else [float(v) for v in reading]
+        y = self._used(y)
         if not (math.isfinite(y[0]) and math.isfinite(y[1]) and math.isfinite(y[2])):
             self._skip("gyro_bad_value")
             return
@@ -422,6 +540,7 @@ class LsqCalibrator:
                 self._step(y, (t_st - self._t_ns) * 1e-9)
                 self._t_ns = t_st
             self._update(q)
+            y = self._used(y)
         if t_ns > self._t_ns:
             self._step(y, (t_ns - self._t_ns) * 1e-9)
             self._t_ns = t_ns
@@ -529,6 +648,7 @@ class _Record:
     dw: np.ndarray  # (3,) mismatch per channel, rad/s
     var: np.ndarray  # (3,) variance of dw, (rad/s)^2
     samples: int
+    valid: np.ndarray = field(default_factory=lambda: np.ones(3))  # (3,) 1.0 / 0.0 per channel
 
 
 def _s_to_ns(t_s: float) -> int:
@@ -560,6 +680,10 @@ class PaperCalibrator:
     Intervals come from add_segment (e.g. maneuver phases; a start up to lookback_s in the
     past is served from recent samples) or from a SegmentDetector through open_segment and
     add_segment. Memory: per-interval accumulators and records, not the samples.
+
+    exclude_channel(j) (a faulty FOG): every interval ending after that moment no longer
+    counts for channel j (its parameters rest on the earlier intervals); the others use them
+    as before, and the turn-size check takes the star tracker's angle about e0_j.
     """
 
     def __init__(
@@ -594,9 +718,16 @@ class PaperCalibrator:
         self._records: list[_Record] = []
         self._t_last_anchor: int | None = None
         self.skipped: dict[str, int] = {}
+        self.excluded: dict[int, int] = {}  # channel -> last gyro time with healthy data
 
     def _skip(self, reason: str) -> None:
         self.skipped[reason] = self.skipped.get(reason, 0) + 1
+
+    def exclude_channel(self, channel: int) -> None:
+        """From now on channel's (0-2) readings are not used (see the class doc)."""
+        j = int(channel)
+        if j not in self.excluded:
+            self.excluded[j] = -1 if self._t_ns is None else self._t_ns
 
     # --- intervals -------------------------------------------------------------------------
     def _new_interval(self, kind: str, t0: int, t1: int | None, axis: np.ndarray) -> _Interval:
@@ -653,10 +784,18 @@ class PaperCalibrator:
             return None, "interval_no_fix"
         dt = (b.t_ns - a.t_ns) * 1e-9
         d_theta = b.theta - a.theta
-        if float(np.linalg.norm(self._e0_inv @ d_theta)) > self._max_turn:
-            return None, "interval_turn_too_large"
         r = Rotation.from_quat(a.q).inv() * Rotation.from_quat(b.q)
         rv = r.as_rotvec()
+        valid = np.ones(3)
+        if self.excluded:
+            for j, t_ok in self.excluded.items():
+                if b.t_ns > t_ok:
+                    valid[j] = 0.0
+            d_turn = np.where(valid > 0.0, d_theta, self._e0 @ rv)
+        else:
+            d_turn = d_theta
+        if float(np.linalg.norm(self._e0_inv @ d_turn)) > self._max_turn:
+            return None, "interval_turn_too_large"
         w_ref = rv / dt  # (5)
         dw = d_theta / dt - self._e0 @ w_ref  # (6)-(8)
         cov_rv = _rotvec_noise(r, self._r_st)
@@ -669,7 +808,7 @@ class PaperCalibrator:
             j = int(np.argmax(dots))
             if dots[j] < self._cos_tol:
                 return None, "slew_off_axis"
-        return _Record(iv.kind, j, dt, w_ref, dw, var, b.n - a.n), ""
+        return _Record(iv.kind, j, dt, w_ref, dw, var, b.n - a.n, valid), ""
 
     # --- samples ---------------------------------------------------------------------------
     def _anchor(self, t_ns: int, q: np.ndarray, theta: list[float]) -> None:
@@ -737,28 +876,30 @@ class PaperCalibrator:
                     skipped[reason] = skipped.get(reason, 0) + 1
                 else:
                     records.append(rec)
+        # Per channel i: only the records valid for it (all, unless a channel was excluded).
         holds = [r for r in records if r.kind == "hold"]
-        t_hold = sum(r.dt for r in holds)
-        if t_hold > 0.0:
-            bias = sum(r.dw * r.dt for r in holds) / t_hold
-            var_b = sum(r.var * r.dt**2 for r in holds) / t_hold**2 + self._sig_bi**2
-        else:
-            bias, var_b = np.zeros(3), np.full(3, np.nan)
+        t_hold = sum((r.dt * r.valid for r in holds), np.zeros(3))
+        has_hold = t_hold > 0.0
+        t_div = np.where(has_hold, t_hold, 1.0)
+        bias = np.where(has_hold, sum((r.dw * r.dt * r.valid for r in holds), np.zeros(3))
+                        / t_div, 0.0)
+        var_b = np.where(has_hold, sum((r.var * r.dt**2 * r.valid for r in holds), np.zeros(3))
+                         / t_div**2 + self._sig_bi**2, np.nan)
         rho = np.zeros((3, 3))  # [channel i, turn axis j]
-        sgn_dt, angle, var_num = np.zeros(3), np.zeros(3), np.zeros((3, 3))
+        sgn_dt, angle, var_num = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
         for r in records:
             if r.kind != "slew":
                 continue
             j = r.channel_axis
             w_j = float(self._e0[j] @ r.w_ref)
             s = 1.0 if w_j >= 0.0 else -1.0
-            rho[:, j] += r.dw * r.dt * s
-            sgn_dt[j] += r.dt * s
-            angle[j] += abs(w_j) * r.dt
-            var_num[:, j] += r.var * r.dt**2
+            rho[:, j] += r.dw * r.dt * s * r.valid
+            sgn_dt[:, j] += r.dt * s * r.valid
+            angle[:, j] += abs(w_j) * r.dt * r.valid
+            var_num[:, j] += r.var * r.dt**2 * r.valid
         present = angle > 0.0
         den = np.where(present, angle, 1.0)
-        rho = np.where(present, (rho - np.outer(bias, sgn_dt)) / den, 0.0)
+        rho = np.where(present, (rho - bias[:, None] * sgn_dt) / den, 0.0)
         rows = (rho + self._e0 @ self._e0.T) @ self._e0_inv.T  # (1 + dk_i) e_i
         c = np.einsum("ibc,ib->ic", self._mount, rows)  # instrument frame
         k, mis, jac = linear_to_physical(c)
@@ -766,16 +907,15 @@ class PaperCalibrator:
         # An unobserved quantity (no turn about axis j, no hold for the bias) is taken as
         # nominal with the prior sigma of DEFAULT_PRIOR_SIGMA; a parameter depending on it
         # to first order (|d param / d rho| > 0.1) is reported NaN.
-        no_bias = t_hold <= 0.0
-        vb_all = np.full(3, DEFAULT_PRIOR_SIGMA["bias_rad_s"] ** 2) if no_bias else var_b
+        vb_all = np.where(has_hold, var_b, DEFAULT_PRIOR_SIGMA["bias_rad_s"] ** 2)
         prior_rho = DEFAULT_PRIOR_SIGMA["scale_factor_error"] ** 2
         var_rho = np.where(present, var_num / den**2, prior_rho)
         g = sgn_dt / den
         for i in range(3):
             jr = jac[i] @ self._mount[i].T @ self._e0_inv  # d (dk, alpha, beta) / d rho_i
-            cov = vb_all[i] * np.outer(g, g) + np.diag(var_rho[i])
+            cov = vb_all[i] * np.outer(g[i], g[i]) + np.diag(var_rho[i])
             sd = np.sqrt(np.diag(jr @ cov @ jr.T))
-            sd[np.any(np.abs(jr[:, ~present]) > 0.1, axis=1)] = np.nan
+            sd[np.any(np.abs(jr[:, ~present[i]]) > 0.1, axis=1)] = np.nan
             sk[i], smis[i] = sd[0], sd[1:]
         return _estimate("paper", self.nominal_axes, k, bias, mis, sk, np.sqrt(var_b), smis,
                          sum(r.samples for r in records), len(records), skipped)

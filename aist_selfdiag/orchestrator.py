@@ -298,8 +298,13 @@ class LiveRun:
         self.show_progress = not args.no_progress
 
     def execute(self, lease: DomainLease) -> dict[str, Any]:
+        from aist_selfdiag.sensor_faults import PARAM, to_param
+
         s = self.session
-        s.start(lease, {'recorder.bag_path': str(self.bag.resolve())})
+        extra: dict[str, Any] = {'recorder.bag_path': str(self.bag.resolve())}
+        if self.scenario.faults:
+            extra[PARAM] = to_param(self.scenario.faults)
+        s.start(lease, extra)
         s.wait_ready()
         progress = Progress(self.scenario.duration_s, self.show_progress)
         wall0 = time.monotonic()
@@ -371,15 +376,18 @@ class LiveRun:
         msg = s.diagnostics.get(t_ns)
         if msg is None:
             return None
-        levels, mismatch = [], []
+        levels, mismatch, healthy = [], [], []
         for st in msg.status:
+            if not st.name.startswith('fog/'):
+                continue
             values = {kv.key: kv.value for kv in st.values}
             levels.append(int.from_bytes(st.level, 'little') if isinstance(st.level, bytes)
                           else int(st.level))
             mismatch.append(abs(float(values.get('mismatch_deg_s', 'nan'))))
+            healthy.append(values.get('fault', 'none') == 'none')  # no turns about a faulty FOG
         if not all(math.isfinite(m) for m in mismatch) or not any(mismatch):
             return None
-        worst = max(range(len(mismatch)), key=lambda i: (levels[i], mismatch[i]))
+        worst = max(range(len(mismatch)), key=lambda i: (healthy[i], levels[i], mismatch[i]))
         self.verdicts.append({'t_s': t, 'levels': levels, 'mismatch_deg_s': mismatch,
                               'worst_channel': worst})
         return worst

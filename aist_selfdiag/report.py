@@ -11,6 +11,7 @@ import numpy as np
 from aist_selfdiag.bag_streams import Streams, read_streams
 from aist_selfdiag.config import truth_summary, vec
 from aist_selfdiag.mismatch import RAD2DEG, align, mismatch_stats, turn_intervals
+from aist_selfdiag.sensor_faults import fault_report
 
 STREAM_TOPICS = {
     '/fog/imu': 'imu',
@@ -133,6 +134,9 @@ def build_report(bag: Path, params: dict[str, Any], scenario, wall_time_s: float
     report['noise'] = noise_summary(streams, noise, params, full)
     diags = streams.messages.get('/diagnostics', [])
     report['diagnostics'] = diagnostics_summary(diags, verdicts or [])
+    faults, unexplained = fault_report(getattr(scenario, 'faults', ()), diags)
+    report['faults'] = faults
+    report['unexplained_fault_detections'] = unexplained
     report['phases'] = phases
     report['segments'] = streams.phases
     report['messages'] = streams.counts
@@ -189,9 +193,14 @@ def diagnostics_summary(diags: list, verdicts: list[dict]) -> dict[str, Any]:
         out['levels_before_calibration'] = verdicts[0]['levels']
     if diags:
         last = diags[-1]
-        out['levels'] = [_level(s.level) for s in last.status]
+        fogs = [s for s in last.status if s.name.startswith('fog/')]
+        out['levels'] = [_level(s.level) for s in fogs]
         out['level_names'] = [['OK', 'WARN', 'ERROR', 'STALE'][lv] for lv in out['levels']]
-        out['final_values'] = [{kv.key: kv.value for kv in s.values} for s in last.status]
+        out['final_values'] = [{kv.key: kv.value for kv in s.values} for s in fogs]
+        for s in last.status:
+            if s.name == 'star_tracker':
+                out['star_tracker_level'] = _level(s.level)
+                out['star_tracker_values'] = {kv.key: kv.value for kv in s.values}
     return out
 
 
@@ -251,6 +260,20 @@ def table(report: dict[str, Any]) -> str:
             f"before calibration {[names[lv] for lv in before]}, worst channel "
             f"{'XYZ'[diag['worst_channel']]}; " if before else '')
             + f"at the end {diag['level_names']}"]
+    if report.get('faults') or report.get('unexplained_fault_detections'):
+        lines += ['', f"{'sensor fault':<34}{'start (s)':>10}{'found (s)':>11}{'latency (s)':>13}"
+                      '   found as']
+        for f in report.get('faults', []):
+            what = f['kind'] + (f" FOG {f['channel']}" if f.get('channel') else '')
+            found = f.get('detected_s')
+            lines.append(f"{what:<34}{f['start_s']:>10.1f}"
+                         + (f"{found:>11.1f}{f['latency_s']:>13.1f}   {f['detected_as']}"
+                            if found is not None else f"{'-':>11}{'-':>13}   not found"))
+        for d in report.get('unexplained_fault_detections', []):
+            what = (f"{d['kind']} FOG {d['channel']}" if d.get('channel')
+                    else 'star tracker dropout')
+            lines.append(f"{what:<34}{'-':>10}{d['detected_s']:>11.1f}{'-':>13}"
+                         '   not a scenario event')
     return '\n'.join(lines)
 
 

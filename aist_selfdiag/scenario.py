@@ -1,4 +1,5 @@
-"""Scenarios: YAML files of consecutive phases, each a list of eigenaxis slews."""
+"""Scenarios: YAML files of consecutive phases, each a list of eigenaxis slews, and
+optionally a list of sensor faults (see sensor_faults)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,13 @@ from typing import Any
 import yaml
 
 from aist_selfdiag.config import ConfigError, one_line
+from aist_selfdiag.sensor_faults import FaultEvent, parse_faults
 
 AXES = {'X': (1.0, 0.0, 0.0), 'Y': (0.0, 1.0, 0.0), 'Z': (0.0, 0.0, 1.0)}
 PHASE_KEYS = {'name', 'start_s', 'end_s', 'start_delay_s', 'slews', 'fallback_axis',
               'apply_calibration'}
 SLEW_KEYS = {'kind', 'axis', 'angle_deg', 'rate_deg_s', 'dwell_s'}
+SCENARIO_KEYS = {'name', 'description', 'duration_s', 'phases', 'faults'}
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,7 @@ class Scenario:
     phases: tuple[Phase, ...]
     description: str = ''
     source: str = field(default='', compare=False)
+    faults: tuple[FaultEvent, ...] = ()
 
 
 def scenario_path(name_or_file: str) -> Path:
@@ -84,6 +88,9 @@ def load_scenario(name_or_file: str, default_rate_deg_s: float = 1.0) -> Scenari
     if not isinstance(doc, dict) or not isinstance(doc.get('phases'), list) \
             or not doc['phases']:
         raise ConfigError(f'scenario {path}: needs a "phases" list of at least one phase')
+    unknown = sorted(set(doc) - SCENARIO_KEYS, key=str)
+    if unknown:
+        raise ConfigError(f'scenario {path}: unknown key {unknown[0]!r}')
     phases = []
     t = 0.0
     for i, ph in enumerate(doc['phases']):
@@ -98,7 +105,7 @@ def load_scenario(name_or_file: str, default_rate_deg_s: float = 1.0) -> Scenari
                           f'of the last phase {t:g}')
     return Scenario(name=str(doc.get('name', path.stem)), duration_s=duration,
                     phases=tuple(phases), description=str(doc.get('description', '')),
-                    source=str(path))
+                    source=str(path), faults=parse_faults(doc.get('faults'), duration))
 
 
 def _phase(ph: Any, i: int, t_prev: float, default_rate: float) -> Phase:

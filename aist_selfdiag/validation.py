@@ -46,8 +46,12 @@ POSITIVE = (
     'controller.max_accel_deg_s2', 'controller.default_rate_deg_s',
     'calibrator.segment_history_s', 'sim.follower_max_lag_s', 'sim.status_period_s',
     'diagnosis.mismatch_warn_deg_s', 'diagnosis.noise_warn_ratio', 'replay.window_s',
+    'diagnosis.fault_stuck_s', 'diagnosis.fault_noise_window_s', 'diagnosis.fault_noise_ratio',
+    'diagnosis.fault_jump_window_s', 'diagnosis.fault_jump_deg_h', 'diagnosis.st_dropout_s',
+    'calibrator.fault_history_s',
 )
-NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s')
+NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
+                'diagnosis.fault_stuck_tolerance', 'diagnosis.fault_jump_rate_allowance')
 ON_FOG_GRID = ('sim.follower_status_period_s', 'noise.estimate_period_s',
                'calibrator.result_period_s', 'calibrator.diagnostics_period_s')
 AT_LEAST = (('diagnosis.mismatch_error_deg_s', 'diagnosis.mismatch_warn_deg_s'),

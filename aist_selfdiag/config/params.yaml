@@ -78,6 +78,21 @@
     diagnosis.noise_warn_ratio: 1.5           # noise sigma / datasheet sigma for WARN
     diagnosis.noise_error_ratio: 3.0          # ... and for ERROR
     diagnosis.min_segment_s: 20.0             # shorter segments are not judged
+    # Sensor faults (fault_detection): a channel found faulty is ERROR from then on and is
+    # no longer used for the calibration; detection latency after the fault's start:
+    diagnosis.fault_stuck_s: 1.0              # stuck: a reading unchanged this long
+                                              # (latency <= this)
+    diagnosis.fault_stuck_tolerance: 1.0e-3   # "unchanged": within this x datasheet sigma
+    diagnosis.fault_noise_window_s: 10.0      # noise: robust sigma over this window ...
+    diagnosis.fault_noise_ratio: 3.0          # ... at least this x the datasheet sigma
+                                              # (latency <= window + 0.5 s for a x5 increase)
+    diagnosis.fault_jump_window_s: 10.0       # bias jump: mean mismatch per window, window k
+                                              # against k - 2 (latency <= 2 windows)
+    diagnosis.fault_jump_deg_h: 20.0          # ... a change above this (deg/h) ...
+    diagnosis.fault_jump_rate_allowance: 0.01 # ... plus this x the change of the body rate
+    diagnosis.st_dropout_s: 5.0               # star tracker ERROR: no valid attitude for
+                                              # longer than this (latency <= this)
+    calibrator.fault_history_s: 60.0          # how far back a fault's data can be withdrawn
 
     # --- noise estimator -----------------------------------------------------------------
     noise.estimate_period_s: 10.0             # /noise/estimate

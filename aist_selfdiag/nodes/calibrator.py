@@ -14,6 +14,16 @@ have arrived, so the output never depends on arrival order. Live, the sample gri
 per-control-instant /maneuver/phase say what has arrived; in replay (any rates, from the
 player) a sample waits for a later sample of the other stream, and the player's "done"
 lets the last ones through. Without /maneuver/phase the segments come from the data.
+
+Sensor faults (fault_detection): the raw readings and every star-tracker sample go first
+through the fast fault checks. A FOG channel found faulty is ERROR from then on and is
+no longer used: both estimators go back to a copy from before the fault's onset bound
+and replay the data since then without it (its parameters keep their last estimate),
+the least-squares filter and the calibrated output take the body rate about that axis
+from the star tracker, and /diagnostics is published at once with the fault's kind,
+onset and detection time. A star-tracker dropout is reported as the status
+'star_tracker' (ERROR while no valid attitude arrives); the estimators skip invalid
+samples anyway.
 """
 
 from __future__ import annotations
@@ -28,6 +38,13 @@ from sensor_msgs.msg import Imu
 
 from aist_selfdiag import graph, wire
 from aist_selfdiag.config import Timing, fog_params, num, star_tracker_params
+from aist_selfdiag.fault_detection import (
+    DESCRIPTION,
+    EstimatorGuard,
+    Fault,
+    FaultDetector,
+    FaultThresholds,
+)
 from aist_selfdiag.gyro_calibration import (
     CalibrationEstimate,
     LsqCalibrator,
@@ -35,7 +52,13 @@ from aist_selfdiag.gyro_calibration import (
     SegmentDetector,
     identity_estimate,
 )
-from aist_selfdiag.self_diagnosis import LEVEL_NAMES, ChannelMonitor, DiagnosisThresholds
+from aist_selfdiag.self_diagnosis import (
+    ERROR,
+    LEVEL_NAMES,
+    OK,
+    ChannelMonitor,
+    DiagnosisThresholds,
+)
 from aist_selfdiag.sim_node import SimNode, run_node
 from aist_selfdiag.stamps import from_msg
 from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand, SimStatus
@@ -56,6 +79,19 @@ def thresholds(p: dict) -> DiagnosisThresholds:
         min_segment_s=num(p, 'diagnosis.min_segment_s'))
 
 
+def fault_thresholds(p: dict) -> FaultThresholds:
+    """Sensor-fault checks from the parameters."""
+    return FaultThresholds(
+        stuck_s=num(p, 'diagnosis.fault_stuck_s'),
+        stuck_tolerance=num(p, 'diagnosis.fault_stuck_tolerance'),
+        noise_window_s=num(p, 'diagnosis.fault_noise_window_s'),
+        noise_ratio=num(p, 'diagnosis.fault_noise_ratio'),
+        jump_window_s=num(p, 'diagnosis.fault_jump_window_s'),
+        jump_rad_s=num(p, 'diagnosis.fault_jump_deg_h') * DEG / 3600.0,
+        jump_rate_allowance=num(p, 'diagnosis.fault_jump_rate_allowance'),
+        st_dropout_s=num(p, 'diagnosis.st_dropout_s'))
+
+
 class CalibratorNode(SimNode):
     """Wires the calibration estimators and the channel monitor to the sensor streams."""
 
@@ -70,18 +106,25 @@ class CalibratorNode(SimNode):
         self.use_markers = bool(p.get('calibrator.use_markers', True))
         self.dt = (int(p['calibrator.gyro_period_ns']) / 1e9 if self.replay
                    else self.timing.dt)
-        self.lsq = LsqCalibrator(fog.nominal_axes, fog.arw_rad_rt_s, fog.bias_instability_rad_s,
-                                 fog.bias_correlation_time_s, st.sigma_cross_rad,
-                                 st.sigma_about_rad, st.boresight_body)
-        self.paper = PaperCalibrator(fog.nominal_axes, fog.arw_rad_rt_s,
-                                     fog.bias_instability_rad_s, st.sigma_cross_rad,
-                                     st.sigma_about_rad, st.boresight_body)
+        lsq = LsqCalibrator(fog.nominal_axes, fog.arw_rad_rt_s, fog.bias_instability_rad_s,
+                            fog.bias_correlation_time_s, st.sigma_cross_rad,
+                            st.sigma_about_rad, st.boresight_body)
+        paper = PaperCalibrator(fog.nominal_axes, fog.arw_rad_rt_s,
+                                fog.bias_instability_rad_s, st.sigma_cross_rad,
+                                st.sigma_about_rad, st.boresight_body)
+        self.guard = EstimatorGuard({'lsq': lsq, 'paper': paper},
+                                    num(p, 'calibrator.fault_history_s'))
         self.sigma_datasheet = fog.arw_rad_rt_s * math.sqrt(fog.rate_hz)
         self.monitor = ChannelMonitor(fog.nominal_axes, self.sigma_datasheet, thresholds(p))
+        self.faults = FaultDetector(fog.nominal_axes, self.sigma_datasheet, self.dt,
+                                    fault_thresholds(p))
+        self.excluded: dict[int, Fault] = {}
+        self.checkpoint_ns = -1  # stamp of the last sync/apply/finish acted on
+        self.now_ns = 0  # stamp of the sample in hand
         self.detector = None
         if not self.use_markers:
             self.detector = SegmentDetector(fog.nominal_axes, on_open=self._detected_open,
-                                            on_segment=self.paper.add_segment)
+                                            on_segment=self._detected_segment)
         self.applied: CalibrationEstimate = identity_estimate(fog.nominal_axes)
         self.is_applied = False
         self._set_output_covariance()
@@ -125,13 +168,50 @@ class CalibratorNode(SimNode):
     def expected_publishers(self, name: str) -> int:
         return 1
 
+    @property
+    def lsq(self) -> LsqCalibrator:
+        return self.guard['lsq']
+
+    @property
+    def paper(self) -> PaperCalibrator:
+        return self.guard['paper']
+
     def _detected_open(self, kind: str, t0_s: float) -> None:
-        self.paper.open_segment(kind, t0_s)
+        self.guard.call(self.now_ns, 'open_segment', kind, t0_s)
         self.monitor.begin_segment(kind, int(round(t0_s * 1e9)))
+
+    def _detected_segment(self, kind: str, t0_s: float, t1_s: float, axis: np.ndarray) -> None:
+        self.guard.call(self.now_ns, 'add_segment', kind, t0_s, t1_s, axis)
 
     def _set_output_covariance(self) -> None:
         self.g_inv = g_inv = np.linalg.inv(self.applied.measurement_matrix)
-        self.out_cov = (g_inv @ np.diag(self.sigma_datasheet ** 2) @ g_inv.T).reshape(-1)
+        sigma2 = self.sigma_datasheet ** 2
+        if self.excluded:
+            sigma2 = sigma2.copy()
+            for j in self.excluded:
+                sigma2[j] = self.lsq.reference_variance(self.nominal[j]
+                                                        / np.linalg.norm(self.nominal[j]))
+        self.out_cov = (g_inv @ np.diag(sigma2) @ g_inv.T).reshape(-1)
+
+    def _used_reading(self, reading: np.ndarray) -> np.ndarray:
+        """The reading with each excluded channel replaced by what the applied calibration
+        expects from the star tracker's body rate."""
+        if not self.excluded:
+            return reading
+        out = reading.copy()
+        w = self.lsq.reference_rate
+        for j in self.excluded:
+            out[j] = self.applied.measurement_matrix[j] @ w + self.applied.bias_rad_s[j]
+        return out
+
+    def on_fault(self, fault: Fault, t: int) -> None:
+        """A fault found at t: stop using the channel, say so on /diagnostics."""
+        if fault.channel is not None:
+            self.guard.exclude(fault.channel, fault.onset_ns)
+            self.excluded[fault.channel] = fault
+            self._set_output_covariance()
+        if t != self.checkpoint_ns:  # the checkpoint's own message stays the last at t
+            self.publish_diagnostics(t)
 
     # --- inputs -----------------------------------------------------------------------
     def on_imu(self, msg: Imu) -> None:
@@ -227,9 +307,12 @@ class CalibratorNode(SimNode):
                 self.handle_star(*self.star.popleft())
 
     def handle_gyro(self, t: int, reading: np.ndarray) -> None:
-        self.lsq.add_gyro(t, reading, self.dt)
-        self.paper.add_gyro(t, reading, self.dt)
-        body = self.g_inv @ (reading - self.applied.bias_rad_s)
+        self.now_ns = t
+        for fault in self.faults.add_gyro(t, reading):
+            self.on_fault(fault, t)
+        self.guard.call(t, 'add_gyro', t, reading, self.dt)
+        used = self._used_reading(reading)
+        body = self.g_inv @ (used - self.applied.bias_rad_s)
         self.monitor.add_gyro(t, body, self.dt)
         m = self.imu_msg
         m.header.stamp = wire.stamp(t)
@@ -245,7 +328,7 @@ class CalibratorNode(SimNode):
         self.pub_imu(m)
         self.done_gyro_ns = t
         if self.detector is not None:
-            self.detector.add_gyro(t, reading, self.dt)
+            self.detector.add_gyro(t, used, self.dt)
         if self._due('diagnostics', t, self.diag_ns):
             self.publish_diagnostics(t)
         if self._due('result', t, self.result_ns):
@@ -268,12 +351,15 @@ class CalibratorNode(SimNode):
         return True
 
     def handle_segment(self, t0: int, kind: str, axis: np.ndarray, t_end: float) -> None:
-        self.paper.add_segment(kind, t0 * 1e-9, t_end, axis)
+        self.now_ns = t0
+        self.guard.call(t0, 'add_segment', kind, t0 * 1e-9, t_end, axis)
         self.monitor.begin_segment(kind, t0)
 
     def handle_star(self, t: int, q: np.ndarray) -> None:
-        self.lsq.add_star_tracker(t, q)
-        self.paper.add_star_tracker(t, q)
+        self.now_ns = t
+        for fault in self.faults.add_star_tracker(t, q):
+            self.on_fault(fault, t)
+        self.guard.call(t, 'add_star_tracker', t, q)
         if self.detector is not None:
             self.detector.add_star_tracker(t, q)
         n = float(np.linalg.norm(q))
@@ -300,6 +386,7 @@ class CalibratorNode(SimNode):
                     self.detector.finish()
                 self.monitor.finish()
                 t = max(t, self.done_gyro_ns)
+                self.checkpoint_ns = t
                 self.publish_results(t)
                 self.publish_diagnostics(t)
                 self.send_status('finished', seq, t)
@@ -307,6 +394,7 @@ class CalibratorNode(SimNode):
             if t > self.done_gyro_ns:
                 return
             self.checkpoints.pop(0)
+            self.checkpoint_ns = t
             if command == 'apply_calibration':
                 self.is_applied = True
                 self.apply(self.lsq.estimate())
@@ -335,6 +423,13 @@ class CalibratorNode(SimNode):
         lsq = self.lsq.estimate()
         statuses = []
         for i, ch in enumerate(self.monitor.status()):
+            fault = self.excluded.get(i)
+            level, message = ch.level, f'{LEVEL_NAMES[ch.level]}: {ch.message}'
+            if fault is not None:
+                level = ERROR
+                message = (f'ERROR: {DESCRIPTION[fault.kind]} found at '
+                           f'{_time(fault.detected_ns)} s; its data from '
+                           f'{_time(fault.onset_ns)} s on are not used')
             values = {
                 'mismatch_deg_s': ch.mismatch_rad_s * RAD2DEG,
                 'last_mismatch_deg_s': ch.last_mismatch_rad_s * RAD2DEG,
@@ -346,20 +441,57 @@ class CalibratorNode(SimNode):
                 'alpha_arcsec': lsq.misalignment_rad[i, 0] * RAD2DEG * 3600.0,
                 'beta_arcsec': lsq.misalignment_rad[i, 1] * RAD2DEG * 3600.0,
                 'calibration_applied': self.is_applied,
+                'fault': 'none' if fault is None else fault.kind,
+                'fault_onset_s': '' if fault is None else _time(fault.onset_ns),
+                'fault_detected_s': '' if fault is None else _time(fault.detected_ns),
             }
             statuses.append(wire.make(
-                'diagnostic_msgs/msg/DiagnosticStatus', level=ch.level,
-                name=f'fog/channel_{i + 1}', message=f'{LEVEL_NAMES[ch.level]}: {ch.message}',
-                hardware_id=f'FOG{i + 1}',
+                'diagnostic_msgs/msg/DiagnosticStatus', level=level,
+                name=f'fog/channel_{i + 1}', message=message, hardware_id=f'FOG{i + 1}',
                 values=[wire.make('diagnostic_msgs/msg/KeyValue', key=k, value=_fmt(v))
                         for k, v in values.items()]))
+        statuses.append(self._star_tracker_status())
         msg = wire.make('diagnostic_msgs/msg/DiagnosticArray',
                         header=wire.Header(stamp=wire.stamp(t), frame_id='fog'),
                         status=statuses)
         self.pub_diag(msg)
 
+    def _star_tracker_status(self):
+        """The star tracker's entry: ERROR while no valid attitude has come for too long."""
+        now = self.faults.dropout
+        last = self.faults.dropouts[-1] if self.faults.dropouts else None
+        if now is not None:
+            level = ERROR
+            message = (f'ERROR: no valid attitude since {_time(now.onset_ns)} s '
+                       f'(found at {_time(now.detected_ns)} s)')
+        else:
+            level = OK
+            message = 'OK: valid attitudes' + (
+                '' if last is None else f'; last dropout {_time(last.onset_ns)}-'
+                                        f'{_time(last.end_ns)} s')
+        t_valid = self.faults.last_valid_ns
+        values = {
+            'last_valid_s': '' if t_valid is None else _time(t_valid),
+            'dropouts': len(self.faults.dropouts),
+            'dropout_last_valid_s': '' if last is None else _time(last.onset_ns),
+            'dropout_detected_s': '' if last is None else _time(last.detected_ns),
+            'dropout_end_s': '' if last is None or last.end_ns is None else _time(last.end_ns),
+        }
+        return wire.make(
+            'diagnostic_msgs/msg/DiagnosticStatus', level=level, name='star_tracker',
+            message=message, hardware_id='star_tracker',
+            values=[wire.make('diagnostic_msgs/msg/KeyValue', key=k, value=_fmt(v))
+                    for k, v in values.items()])
+
+
+def _time(t_ns: int) -> str:
+    """Seconds of a stamp, exactly to the millisecond (diagnostics values)."""
+    return f'{t_ns // 1_000_000 / 1000:.3f}'
+
 
 def _fmt(v) -> str:
+    if isinstance(v, str):
+        return v
     if isinstance(v, bool):
         return 'true' if v else 'false'
     if isinstance(v, int):

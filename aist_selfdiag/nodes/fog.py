@@ -3,6 +3,8 @@
 For each truth sample (the mean body rate over the last sample interval) it publishes one
 sensor_msgs/Imu whose angular_velocity.x/y/z are the readings of FOG 1, 2, 3 along their
 own sensitive axes (frame_id "fog"); orientation and linear acceleration are unreported.
+The scenario's FOG faults (parameter faults.events, see sensor_faults) act on the
+readings after the model has drawn them.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from geometry_msgs.msg import Vector3Stamped
 from aist_selfdiag import wire
 from aist_selfdiag.config import Timing, fog_params, seed_sequence
 from aist_selfdiag.fog_model import FogModel
+from aist_selfdiag.sensor_faults import PARAM, FogFaults, from_param
 from aist_selfdiag.sim_node import SimNode, run_node
 from aist_selfdiag.stamps import from_msg
 
@@ -28,6 +31,7 @@ class FogNode(SimNode):
         self.dt = Timing(self.params).dt
         self.model = FogModel(params, np.random.default_rng(seed_sequence(self.params,
                                                                           FOG_STREAM)))
+        self.faults = FogFaults(from_param(self.params.get(PARAM)))
         self.pub = self.publisher('/fog/imu')
         self.subscribe('/truth/angular_velocity', Vector3Stamped, self.on_rate)
         self.msg = wire.make('sensor_msgs/msg/Imu')
@@ -40,7 +44,10 @@ class FogNode(SimNode):
     def on_rate(self, truth: Vector3Stamped) -> None:
         v = truth.vector
         reading = self.model.sample(np.array((v.x, v.y, v.z)), self.dt)
-        self.msg.header.stamp = wire.stamp(from_msg(truth.header.stamp))
+        t = from_msg(truth.header.stamp)
+        if self.faults:
+            reading = self.faults.apply(t, reading, self.model.white_noise)
+        self.msg.header.stamp = wire.stamp(t)
         self.msg.angular_velocity = wire.vector3(reading)
         self.pub(self.msg)
 

@@ -3,7 +3,9 @@
 It measures each /truth/attitude sample (published at the tracker's rate). A sample with no
 valid solution (body rate, from the last two attitudes, above the tracker's limit) is still
 published, with the quaternion set to all zeros, so downstream nodes know the sample exists
-and is invalid.
+and is invalid. During a scenario's star-tracker dropout (parameter faults.events, see
+sensor_faults) every sample is such a "no solution" sample; the model still draws its
+noise, so the random stream is the same as without the dropout.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from aist_selfdiag import wire
 from aist_selfdiag.config import Timing, seed_sequence, star_tracker_params
+from aist_selfdiag.sensor_faults import PARAM, StarTrackerFaults, from_param
 from aist_selfdiag.sim_node import SimNode, run_node
 from aist_selfdiag.stamps import from_msg
 from aist_selfdiag.star_tracker_model import StarTrackerModel
@@ -30,6 +33,7 @@ class StarTrackerNode(SimNode):
         self.timing = Timing(self.params)
         rng = np.random.default_rng(seed_sequence(self.params, STAR_TRACKER_STREAM))
         self.model = StarTrackerModel(star_tracker_params(self.params), rng)
+        self.faults = StarTrackerFaults(from_param(self.params.get(PARAM)))
         self.pub = self.publisher('/star_tracker/attitude')
         self.subscribe('/truth/attitude', QuaternionStamped, self.on_attitude)
         self.prev: np.ndarray | None = None
@@ -46,7 +50,10 @@ class StarTrackerNode(SimNode):
             omega = (Rotation.from_quat(prev).inv() * Rotation.from_quat(q_true)).as_rotvec()
             omega /= self.timing.st_ns / 1e9
         meas = self.model.measure(q_true, omega)
-        self.msg.header.stamp = wire.stamp(from_msg(truth.header.stamp))
+        t = from_msg(truth.header.stamp)
+        if self.faults.dropout(t):
+            meas = None
+        self.msg.header.stamp = wire.stamp(t)
         self.msg.quaternion = wire.quaternion(NO_SOLUTION if meas is None else meas)
         self.pub(self.msg)
 
