@@ -108,8 +108,7 @@ def test_killed_node_is_named_and_the_run_stops(tmp_path):
     assert proc.returncode == 1, stderr
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and 'fog' in lines[0] and 'Traceback' not in stderr
-    # noticed within 5 s (the stop of the others takes a moment more)
-    assert time.monotonic() - t0 < 5.0 + 12.0
+    assert time.monotonic() - t0 < 5.0  # noticed, the others stopped, exit 1: within 5 s
     n, _ = bag_end_s(out / 'bag')
     assert n > 0
     time.sleep(0.5)
