@@ -30,7 +30,8 @@ def _stamp(h) -> int:
 
 def read_streams(bag: Path, topics: dict[str, str]) -> Streams:
     """Read the given topics ({topic: kind}) where kind is 'imu', 'vector3', 'quaternion'
-    (into arrays) or 'messages' (the deserialised messages, into ``messages``).
+    (into arrays), 'messages' (the deserialised messages, into ``messages``) or 'last'
+    (only the last message of the topic, into ``messages`` as a one-element list).
 
     /maneuver/phase is always read into ``phases``; ``counts`` holds every topic's count.
     Arrays are sized from the bag's counts up front, so memory stays near the data's size.
@@ -43,7 +44,7 @@ def read_streams(bag: Path, topics: dict[str, str]) -> Streams:
                   or c.topic == '/maneuver/phase']
         arrays: dict[str, list] = {}
         for t, kind in topics.items():
-            if kind != 'messages':
+            if kind not in ('messages', 'last'):
                 n = out.counts.get(t, 0)
                 arrays[t] = [np.zeros(n, np.int64),
                              np.zeros((n, 4 if kind == 'quaternion' else 3)), 0]
@@ -64,6 +65,9 @@ def read_streams(bag: Path, topics: dict[str, str]) -> Streams:
             kind = topics[topic]
             if kind == 'messages':
                 out.messages.setdefault(topic, []).append(msg)
+                continue
+            if kind == 'last':
+                out.messages[topic] = [msg]
                 continue
             acc = arrays[topic]
             k = acc[2]

@@ -9,15 +9,17 @@ from __future__ import annotations
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
 
-from aist_selfdiag.attitude_control import ControllerParams
 from aist_selfdiag.fog_model import FogParams
-from aist_selfdiag.spacecraft_dynamics import SpacecraftParams
-from aist_selfdiag.star_tracker_model import StarTrackerParams
+
+if TYPE_CHECKING:  # the model modules load scipy's Rotation; the report needs none of them
+    from aist_selfdiag.attitude_control import ControllerParams
+    from aist_selfdiag.spacecraft_dynamics import SpacecraftParams
+    from aist_selfdiag.star_tracker_model import StarTrackerParams
 
 DEG = math.pi / 180.0
 ARCSEC = DEG / 3600.0
@@ -39,17 +41,22 @@ def one_line(exc: BaseException) -> str:
     return ' '.join(str(exc).split())
 
 
+def read_yaml(path: Path, what: str) -> Any:
+    """A YAML file's content; ConfigError naming ``what`` (e.g. 'scenario') and the path."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f'cannot read {what} {path}: {exc.strerror}') from None
+    except UnicodeDecodeError:
+        raise ConfigError(f'{what} {path} is not a text file') from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{what} {path} is not valid YAML: {one_line(exc)}') from None
+
+
 def read_params_file(path: str | Path) -> dict[str, Any]:
     """Flat parameter dict from a ROS params file (``/**`` or any node section)."""
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f'cannot read parameters file {path}: {exc.strerror}') from None
-    except UnicodeDecodeError:
-        raise ConfigError(f'parameters file {path} is not a text file') from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'parameters file {path} is not valid YAML: {one_line(exc)}') from None
+    doc = read_yaml(path, 'parameters file')
     if not isinstance(doc, dict):
         raise ConfigError(f'parameters file {path}: expected "/**: ros__parameters:"')
     flat: dict[str, Any] = {}
@@ -135,6 +142,8 @@ def num(params: dict[str, Any], key: str) -> float:
 
 def spacecraft_params(p: dict[str, Any]) -> SpacecraftParams:
     """Rigid body, orbit and wheels."""
+    from aist_selfdiag.spacecraft_dynamics import SpacecraftParams
+
     return SpacecraftParams(
         inertia=vec(p, 'spacecraft.inertia', 9).reshape(3, 3),
         wheel_axes=np.eye(3),
@@ -165,6 +174,8 @@ def fog_params(p: dict[str, Any]) -> FogParams:
 
 def star_tracker_params(p: dict[str, Any]) -> StarTrackerParams:
     """Star tracker noise, rate and rate limit."""
+    from aist_selfdiag.star_tracker_model import StarTrackerParams
+
     b = vec(p, 'star_tracker.boresight_body', 3)
     return StarTrackerParams(
         boresight_body=b / np.linalg.norm(b),
@@ -177,6 +188,8 @@ def star_tracker_params(p: dict[str, Any]) -> StarTrackerParams:
 
 def controller_params(p: dict[str, Any]) -> ControllerParams:
     """Attitude controller gains and limits."""
+    from aist_selfdiag.attitude_control import ControllerParams
+
     return ControllerParams(
         natural_frequency_rad_s=num(p, 'controller.natural_frequency_rad_s'),
         damping=num(p, 'controller.damping'),

@@ -7,6 +7,7 @@ whose data is missing is skipped.
 
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 from typing import Any, Callable
 
@@ -622,4 +623,5 @@ def make_figures(report: dict[str, Any], out_dir: Path) -> list[Path]:
         path = draw(report, out_dir / name)
         if path is not None:
             written.append(path)
+        gc.collect()  # a drawn figure is a reference cycle; free it before the next one
     return written

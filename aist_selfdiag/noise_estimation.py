@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 
-import allantools
 import numpy as np
 
 from aist_selfdiag.spacecraft_dynamics import (
@@ -387,6 +386,8 @@ def allan_summary(rate_samples: np.ndarray, rate_hz: float) -> dict:
     bias_instability_deg_h (3,), white_slope (3,) (free log-log slope fitted over the
     white-noise octaves) and white_tau_max_s (3,) (the longest tau used for the ARW fit).
     """
+    import allantools  # here, not at the top: it loads scipy.stats (~35 MB) into every node
+
     data = np.asarray(rate_samples, dtype=float).reshape(-1, 3)
     taus_out = None
     adevs, errs, arw, bi, slopes, tau_max = [], [], [], [], [], []

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import signal
+import subprocess
 import sys
 import time
 from datetime import datetime, timezone
@@ -283,6 +284,7 @@ class LiveRun:
         self.params = load_params(args.params, **overrides)
         validate_params(self.params)
         self.timing = Timing(self.params)
+        self.scenario_spec = args.scenario
         self.scenario: Scenario = load_scenario(
             args.scenario, num(self.params, 'controller.default_rate_deg_s'))
         fog_params(self.params)  # validates the FOG block before anything starts
@@ -393,17 +395,23 @@ class LiveRun:
         return worst
 
     def write_outputs(self, result: dict[str, Any]) -> None:
-        from aist_selfdiag.figures import make_figures
-        from aist_selfdiag.report import build_report, markdown, print_table, public
+        """report.json, figures, report.md and the table, built by a child process."""
+        from aist_selfdiag.report_job import write_context
+        from aist_selfdiag.scenario import scenario_path
 
-        report = build_report(self.bag, self.params, self.scenario,
-                              wall_time_s=result['wall_s'], counts=result['counts'],
-                              phases=self.phase_log, verdicts=self.verdicts)
-        report['processes'] = self.session.usage()
-        (self.out / 'report.json').write_text(json.dumps(public(report), indent=2))
-        figures = make_figures(report, self.out / 'figures')
-        (self.out / 'report.md').write_text(markdown(report, figures, self.out))
-        print_table(report, self.out)
+        write_context(self.out, {
+            'params': self.params,
+            'scenario': str(scenario_path(self.scenario_spec).resolve()),
+            'wall_time_s': result['wall_s'], 'counts': result['counts'],
+            'phases': self.phase_log, 'verdicts': self.verdicts,
+            'processes': self.session.usage(),
+        })
+        proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report_job',
+                               str(self.out)], stdin=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+        if proc.returncode != 0:
+            lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+            raise RunFailed(lines[-1] if lines else f'report exited with {proc.returncode}')
 
 
 class ReplayRun:
@@ -506,7 +514,7 @@ def _stamp_s(msg) -> float:
 
 def replay_table(doc: dict[str, Any], out: Path) -> str:
     """The replay's summary on the terminal."""
-    from aist_selfdiag.mismatch import RAD2DEG
+    from aist_selfdiag.report import estimate_rows
 
     lines = [f"replay of {doc['source']}: gyro {doc['gyro_hz']:.3g} Hz, star tracker "
              f"{doc['attitude_hz']:.3g} Hz, segments from {doc['segments_from']}"]
@@ -517,21 +525,7 @@ def replay_table(doc: dict[str, Any], out: Path) -> str:
                                  **doc['bag'].get('flagged', {})}.items() if v}
     if skipped:
         lines.append('skipped or flagged: ' + ', '.join(f'{k} {v}' for k, v in skipped.items()))
-    lines += ['', f"{'estimate (±1σ)':<32}{'1':>17}{'2':>17}{'3':>17}"]
-    rows = [('scale factor error (ppm)', 'scale_factor_error', 1e6, None),
-            ('bias (deg/h)', 'bias_rad_s', RAD2DEG * 3600.0, None),
-            ('alpha (arcsec)', 'misalignment_rad', RAD2DEG * 3600.0, 0),
-            ('beta (arcsec)', 'misalignment_rad', RAD2DEG * 3600.0, 1)]
-    for label, key, k, col in rows:
-        for method, cal in doc['calibration'].items():
-            est, sig = cal[key], cal['sigma'][key]
-            if col is not None:
-                est, sig = [r[col] for r in est], [r[col] for r in sig]
-            cells = ''.join(
-                f'{"-":>17}' if e is None else
-                (f'{e * k:10.2f} ±{s * k:5.2f}' if s is not None else f'{e * k:10.2f}')
-                .rjust(17) for e, s in zip(est, sig))
-            lines.append(f"{method + ' ' + label:<32}{cells}")
+    lines += ['', *estimate_rows(doc['calibration'], ('1', '2', '3'))]
     lines.append(f'\noutput: {out}/calibration.json')
     return '\n'.join(lines)
 
@@ -603,6 +597,8 @@ def main(argv: list[str] | None = None) -> int:
             run.write_outputs(result)
         except RunFailed as exc:
             code, message = EXIT_FAILED, str(exc)
+        except KeyboardInterrupt:
+            code, message = 130, 'interrupted while writing the outputs'
     if code != EXIT_OK:
         write_partial_report(run, code, message)
         print(f'run_all.py: {message}', file=sys.stderr)

@@ -21,8 +21,8 @@ STREAM_TOPICS = {
     '/fog/rate_filtered': 'imu',
     '/star_tracker/attitude': 'quaternion',
     '/calibration/result': 'messages',
-    '/noise/estimate': 'messages',
-    '/diagnostics': 'messages',
+    '/noise/estimate': 'last',
+    '/diagnostics': 'last',
 }
 
 
@@ -235,23 +235,8 @@ def table(report: dict[str, Any]) -> str:
             vals = ''.join(f'{v:11.2e}' if v is not None else f"{'-':>11}" for v in st[key])
             lines.append(f"{stage + ' ' + label:<32}{vals}   {w[0]:.0f}-{w[1]:.0f}")
     cal = report.get('calibration', {})
-    truth = report['truth']
     if cal:
-        lines += ['', f"{'estimate (±1σ)':<32}{'X':>17}{'Y':>17}{'Z':>17}"]
-        k_angle = RAD2DEG * 3600.0
-        rows = [('scale factor error (ppm)', 'scale_factor_error', 1e6, None),
-                ('bias (deg/h)', 'bias_rad_s', RAD2DEG * 3600.0, None),
-                ('alpha (arcsec)', 'misalignment_rad', k_angle, 0),
-                ('beta (arcsec)', 'misalignment_rad', k_angle, 1)]
-        for label, key, k, col in rows:
-            pick = (lambda v: v) if col is None else (lambda v, c=col: [r[c] for r in v])
-            lines.append(f"{'truth ' + label:<32}" + ''.join(
-                f'{v * k:17.2f}' for v in pick(truth[key])))
-            for method in ('paper', 'lsq'):
-                if method in cal:
-                    est, sig = pick(cal[method][key]), pick(cal[method]['sigma'][key])
-                    lines.append(f"{method + ' ' + label:<32}" + ''.join(
-                        _pm(e, s_, k) for e, s_ in zip(est, sig)))
+        lines += ['', *estimate_rows(cal, ('X', 'Y', 'Z'), report['truth'])]
     diag = report.get('diagnostics', {})
     if 'level_names' in diag:
         before = diag.get('levels_before_calibration')
@@ -275,6 +260,29 @@ def table(report: dict[str, Any]) -> str:
             lines.append(f"{what:<34}{'-':>10}{d['detected_s']:>11.1f}{'-':>13}"
                          '   not a scenario event')
     return '\n'.join(lines)
+
+
+ESTIMATE_ROWS = (('scale factor error (ppm)', 'scale_factor_error', 1e6, None),
+                 ('bias (deg/h)', 'bias_rad_s', RAD2DEG * 3600.0, None),
+                 ('alpha (arcsec)', 'misalignment_rad', RAD2DEG * 3600.0, 0),
+                 ('beta (arcsec)', 'misalignment_rad', RAD2DEG * 3600.0, 1))
+
+
+def estimate_rows(cal: dict[str, Any], columns: tuple[str, str, str],
+                  truth: dict[str, Any] | None = None) -> list[str]:
+    """Table lines of the estimates (±1σ) per method, with the truth's line when known."""
+    lines = [f"{'estimate (±1σ)':<32}" + ''.join(f'{c:>17}' for c in columns)]
+    for label, key, k, col in ESTIMATE_ROWS:
+        pick = (lambda v: v) if col is None else (lambda v, c=col: [r[c] for r in v])
+        if truth is not None:
+            lines.append(f"{'truth ' + label:<32}" + ''.join(
+                f'{v * k:17.2f}' for v in pick(truth[key])))
+        for method in ('paper', 'lsq'):
+            if method in cal:
+                est, sig = pick(cal[method][key]), pick(cal[method]['sigma'][key])
+                lines.append(f"{method + ' ' + label:<32}" + ''.join(
+                    _pm(e, s_, k) for e, s_ in zip(est, sig)))
+    return lines
 
 
 def _pm(e, s, k) -> str:

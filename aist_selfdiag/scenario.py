@@ -9,9 +9,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from aist_selfdiag.config import ConfigError, one_line
+from aist_selfdiag.config import ConfigError, read_yaml
 from aist_selfdiag.sensor_faults import FaultEvent, parse_faults
 
 AXES = {'X': (1.0, 0.0, 0.0), 'Y': (0.0, 1.0, 0.0), 'Z': (0.0, 0.0, 1.0)}
@@ -77,14 +75,7 @@ def scenario_path(name_or_file: str) -> Path:
 def load_scenario(name_or_file: str, default_rate_deg_s: float = 1.0) -> Scenario:
     """Read and validate a scenario; raises ConfigError naming the offending entry."""
     path = scenario_path(name_or_file)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f'cannot read scenario {path}: {exc.strerror}') from None
-    except UnicodeDecodeError:
-        raise ConfigError(f'scenario {path} is not a text file') from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'scenario {path} is not valid YAML: {one_line(exc)}') from None
+    doc = read_yaml(path, 'scenario')
     if not isinstance(doc, dict) or not isinstance(doc.get('phases'), list) \
             or not doc['phases']:
         raise ConfigError(f'scenario {path}: needs a "phases" list of at least one phase')
