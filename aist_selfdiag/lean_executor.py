@@ -8,15 +8,23 @@ takes every queued message of each ready subscription before waiting again.
 
 from __future__ import annotations
 
+import time
+
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 
 class LeanExecutor:
-    """Spins a single node whose entities are all created before the first spin."""
+    """Spins a single node whose entities are all created before the first spin.
 
-    def __init__(self, node: Node):
+    With coalesce_s > 0 a wake-up by a message is followed by a sleep of that many
+    seconds before everything queued is taken, so a burst costs one wake-up, not one
+    per message.
+    """
+
+    def __init__(self, node: Node, coalesce_s: float = 0.0):
         self.node = node
+        self.coalesce_s = coalesce_s
         self.subs = list(node.subscriptions)
         self.timers = list(node.timers)
         self._context = node.context
@@ -39,8 +47,11 @@ class LeanExecutor:
                     t.handle.call_timer()
                     t.callback()
         ready = ws.get_ready_entities('subscription')
+        if ready and self.coalesce_s > 0.0:
+            time.sleep(self.coalesce_s)
+            ready = None
         for s in subs:
-            if s.handle.pointer not in ready:
+            if ready is not None and s.handle.pointer not in ready:
                 continue
             take, msg_type, raw, callback = s.handle.take_message, s.msg_type, s.raw, s.callback
             while True:

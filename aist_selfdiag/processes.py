@@ -88,7 +88,8 @@ class NodeProcess:
         if pid == 0:
             return None
         self.proc.returncode = os.waitstatus_to_exitcode(status)
-        self.usage = {'cpu_s': ru.ru_utime + ru.ru_stime}
+        self.usage = {'cpu_s': ru.ru_utime + ru.ru_stime,
+                      'wakeups': ru.ru_nvcsw, 'preempted': ru.ru_nivcsw}
         return self.proc.returncode
 
     def wait(self, timeout: float) -> int | None:

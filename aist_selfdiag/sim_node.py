@@ -8,6 +8,7 @@ can check that the bag holds all of them.
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Any, Callable
 
@@ -166,6 +167,28 @@ def ros_class(msgtype: str) -> type:
     return getattr(__import__(f'{pkg}.msg', fromlist=[name]), name)
 
 
+def follower_settings(node: SimNode) -> float:
+    """Batch wake-ups and lower the CPU priority of a live run's followers.
+
+    The recorder, calibrator and noise estimator are not on the lockstep chain
+    (dynamics -> sensors -> controller -> dynamics): taking their queued messages at most
+    every ``sim.follower_batch_ms`` wall ms, at nice ``sim.follower_nice`` under
+    SCHED_BATCH, leaves the chain's processes the cores when they are woken. Results do
+    not depend on it: followers process by stamp, and the dynamics waits for them.
+    Returns the executor's batching interval in seconds (0 for every other node).
+    """
+    if node.get_name() not in graph.FOLLOWERS or 'dynamics' not in node.graph_nodes:
+        return 0.0
+    nice = int(node.params.get('sim.follower_nice', 0))
+    try:
+        if nice > 0:
+            os.nice(nice)
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass  # a scheduling hint only
+    return float(node.params.get('sim.follower_batch_ms', 0.0)) / 1000.0
+
+
 def run_node(factory: Callable[[], SimNode]) -> None:
     """Entry point of a node process: spin until shutdown; one-line errors, no traceback."""
     rclpy.init(args=sys.argv)
@@ -173,7 +196,7 @@ def run_node(factory: Callable[[], SimNode]) -> None:
     code = 0
     try:
         node = factory()
-        executor = LeanExecutor(node)
+        executor = LeanExecutor(node, follower_settings(node))
         while rclpy.ok() and not node.finished:
             executor.spin_once(timeout_sec=0.0 if node.has_work() else 0.5)
             node.work()

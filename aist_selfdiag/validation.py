@@ -51,6 +51,7 @@ POSITIVE = (
     'calibrator.fault_history_s',
 )
 NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
+                'sim.follower_batch_ms',
                 'diagnosis.fault_stuck_tolerance', 'diagnosis.fault_jump_rate_allowance')
 ON_FOG_GRID = ('sim.follower_status_period_s', 'noise.estimate_period_s',
                'calibrator.result_period_s', 'calibrator.diagnostics_period_s')
@@ -76,6 +77,11 @@ def validate_params(params: dict[str, Any]) -> None:
                               f'({_number(params, key):g} < {_number(params, other):g})')
     _integer(params, 'sim.seed', 0)
     _integer(params, 'sim.dynamics_substeps', 1)
+    _integer(params, 'sim.follower_nice', 0)
+    if _number(params, 'sim.follower_nice') > 19:
+        raise ConfigError('parameter sim.follower_nice must be at most 19 (a nice value)')
+    if _number(params, 'sim.follower_batch_ms') > 1000.0:
+        raise ConfigError('parameter sim.follower_batch_ms must be at most 1000 (wall ms)')
     _check_timing(params)
     _check_inertia(_vector(params, 'spacecraft.inertia', 9).reshape(3, 3))
     _check_nominal_axes(_vector(params, 'fog.nominal_axes', 9).reshape(3, 3))

@@ -95,6 +95,12 @@ PARAM_CASES = [
          ('sim.follower_max_lag_s', 'sim.follower_status_period_s')),
     Case('deadline_zero', {'sim.lockstep_deadline_s': 0.0},
          ('sim.lockstep_deadline_s', 'positive')),
+    Case('follower_batch_negative', {'sim.follower_batch_ms': -1.0},
+         ('sim.follower_batch_ms', 'zero or more')),
+    Case('follower_batch_too_long', {'sim.follower_batch_ms': 5000.0},
+         ('sim.follower_batch_ms', '1000')),
+    Case('follower_nice_fraction', {'sim.follower_nice': 2.5}, ('sim.follower_nice', 'whole')),
+    Case('follower_nice_too_high', {'sim.follower_nice': 25}, ('sim.follower_nice', '19')),
     # wheels
     Case('torque_limit_zero', {'wheels.torque_limit_nm': 0.0},
          ('wheels.torque_limit_nm', 'wheel limit of zero')),

@@ -17,6 +17,10 @@
                                     # noise estimator) lags more than this, simulated s
     sim.follower_status_period_s: 5.0  # followers report progress this often, simulated s
     sim.lockstep_deadline_s: 30.0   # wall seconds a node may take to answer before the run fails
+    sim.follower_batch_ms: 10.0     # followers take their queued messages at most this often,
+                                    # wall ms (one wake-up per burst; 0: on every message)
+    sim.follower_nice: 10           # followers' CPU priority below the lockstep chain's (nice
+                                    # value, SCHED_BATCH; 0 leaves it unchanged)
 
     # --- spacecraft -------------------------------------------------------------------
     spacecraft.mass_kg: 500.0       # [assumed] AIST-2D is about 530 kg
