@@ -54,11 +54,15 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     med = {k: statistics.median(r[k] for r in runs)
            for k in ('sim_s', 'wall_s', 'rtf', 'messages', 'messages_per_s')}
     nodes = sorted({n for r in runs for n in r['processes']})
-    med['nodes'] = {
-        n: {q: statistics.median(r['processes'][n][q] for r in runs
-                                 if r['processes'].get(n))
-            for q in ('cpu_s', 'max_rss_mb')}
-        for n in nodes}
+    med['nodes'] = {}
+    for n in nodes:
+        per = [r['processes'][n] for r in runs if r['processes'].get(n)]
+        med['nodes'][n] = {q: statistics.median(p[q] for p in per)
+                           for q in ('cpu_s', 'max_rss_mb')}
+        if all('start_cpu_s' in p for p in per):
+            med['nodes'][n]['loop_cpu_s'] = statistics.median(p['cpu_s'] - p['start_cpu_s']
+                                                              for p in per)
+    med['loop_cpu_s'] = sum(v.get('loop_cpu_s', 0.0) for v in med['nodes'].values())
     med['runs'] = len(runs)
     med['rtf_all'] = [r['rtf'] for r in runs]
     return med
@@ -69,10 +73,16 @@ def table(name: str, s: dict[str, Any]) -> str:
              f"{s['wall_s']:.1f} wall s, real-time factor {s['rtf']:.0f}x "
              f"(runs: {', '.join(f'{x:.0f}' for x in s['rtf_all'])}), "
              f"{s['messages_per_s']:.0f} recorded messages/s",
-             f"  {'node':<22}{'CPU s':>9}{'CPU s per 1000 sim s':>22}{'peak RSS MB':>13}"]
+             f"  {'process':<22}{'CPU s':>9}{'of it start-up':>16}"
+             f"{'loop CPU s per 1000 sim s':>27}{'peak RSS MB':>13}"]
     for n, v in s['nodes'].items():
-        lines.append(f"  {n:<22}{v['cpu_s']:9.1f}{v['cpu_s'] / s['sim_s'] * 1000:22.1f}"
-                     f"{v['max_rss_mb']:13.0f}")
+        loop = v.get('loop_cpu_s')
+        start = f"{v['cpu_s'] - loop:16.1f}" if loop is not None else f"{'-':>16}"
+        per = f'{loop / s["sim_s"] * 1000:27.2f}' if loop is not None else f"{'-':>27}"
+        lines.append(f"  {n:<22}{v['cpu_s']:9.1f}{start}{per}{v['max_rss_mb']:13.0f}")
+    if s['loop_cpu_s']:
+        lines.append(f"  {'all nodes':<22}{'':>25}"
+                     f"{s['loop_cpu_s'] / s['sim_s'] * 1000:27.2f}")
     return '\n'.join(lines)
 
 
@@ -111,10 +121,13 @@ def main(argv: list[str] | None = None) -> int:
     if len(results) >= 2:
         names = list(results)
         a, b = results[names[0]], results[names[-1]]
-        print(f"\nwall s per 1000 sim s: {names[0]} {a['wall_s'] / a['sim_s'] * 1000:.1f}, "
-              f"{names[-1]} {b['wall_s'] / b['sim_s'] * 1000:.1f} "
-              f"(ratio {b['wall_s'] / b['sim_s'] / (a['wall_s'] / a['sim_s']):.2f}; "
-              'linear growth gives 1)')
+        print(f'\ngrowth with length, {names[0]} -> {names[-1]} '
+              '(per 1000 sim s; linear growth gives a ratio of 1):')
+        for what in ('wall_s', 'loop_cpu_s'):
+            if a.get(what) and b.get(what):
+                pa, pb = a[what] / a['sim_s'] * 1000, b[what] / b['sim_s'] * 1000
+                label = 'wall s' if what == 'wall_s' else 'node CPU s (loop)'
+                print(f'  {label:<20}{pa:8.2f} {pb:8.2f}   ratio {pb / pa:.2f}')
     print(json.dumps(results, indent=2))
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

@@ -197,6 +197,8 @@ class GraphSession:
                 raise RunFailed(f'nodes not ready after {STARTUP_TIMEOUT_S:g} s: '
                                 + ', '.join(missing))
             self.spin(0.05)
+        for p in self.procs:
+            p.sample_start_cpu()
 
     def command(self, command: str, t_end: float = 0.0) -> int:
         from aist_selfdiag_msgs.msg import SimCommand
@@ -249,6 +251,9 @@ class GraphSession:
 
         own = resource.getrusage(resource.RUSAGE_SELF)
         out = {p.name: {**(p.usage or {}), 'max_rss_mb': p.peak_rss_mb} for p in self.procs}
+        for p in self.procs:
+            if p.start_cpu_s is not None:
+                out[p.name]['start_cpu_s'] = p.start_cpu_s
         out['orchestrator'] = {'cpu_s': own.ru_utime + own.ru_stime,
                                'max_rss_mb': own.ru_maxrss / 1024.0}
         return out

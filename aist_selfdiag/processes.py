@@ -62,6 +62,7 @@ class NodeProcess:
 
         self.usage: dict[str, float] | None = None
         self.peak_rss_mb = 0.0
+        self.start_cpu_s: float | None = None
 
     def sample_peak_rss(self) -> None:
         """Record the process's own peak RSS (VmHWM, since its exec) while it runs.
@@ -75,6 +76,14 @@ class NodeProcess:
                     self.peak_rss_mb = max(self.peak_rss_mb, int(line.split()[1]) / 1024.0)
                     return
         except OSError:
+            pass
+
+    def sample_start_cpu(self) -> None:
+        """CPU seconds used so far (start-up: imports, discovery), once the node is ready."""
+        try:
+            fields = Path(f'/proc/{self.pid}/stat').read_text().rsplit(')', 1)[1].split()
+            self.start_cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+        except (OSError, IndexError, ValueError):
             pass
 
     def poll(self) -> int | None:
