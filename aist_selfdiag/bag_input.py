@@ -44,7 +44,7 @@ from rosbags.rosbag2 import Reader
 from ruamel.yaml import YAML
 
 from aist_selfdiag.bag_types import typestore
-from aist_selfdiag.gyro_calibration import QUAT_NORM_TOL
+from aist_selfdiag.quaternion import QUAT_NORM_TOL
 
 IMU = 'sensor_msgs/msg/Imu'
 QUATERNION = 'geometry_msgs/msg/QuaternionStamped'

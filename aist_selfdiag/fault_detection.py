@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from aist_selfdiag.gyro_calibration import check_quaternion, qconj, qlog, qmul
+from aist_selfdiag.quaternion import check_quaternion, qconj, qlog, qmul
 
 DEG_H = math.pi / 180.0 / 3600.0
 STUCK, BIAS_JUMP, NOISE, DROPOUT = 'stuck', 'bias_jump', 'noise', 'dropout'

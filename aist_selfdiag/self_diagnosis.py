@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from aist_selfdiag.gyro_calibration import qconj, qlog, qmul
+from aist_selfdiag.quaternion import qconj, qlog, qmul
 
 DEG = math.pi / 180.0
 OK, WARN, ERROR = 0, 1, 2

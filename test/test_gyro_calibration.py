@@ -18,11 +18,8 @@ from aist_selfdiag.gyro_calibration import (
     inv3,
     linear_to_physical,
     physical_to_linear,
-    qexp,
-    qlog,
-    qmatrix,
-    qmul,
 )
+from aist_selfdiag.quaternion import qexp, qlog, qmatrix, qmul
 from aist_selfdiag.star_tracker_model import ARCSEC, StarTrackerParams
 from aist_selfdiag.synthetic_data import (
     build_profiles,

@@ -28,6 +28,9 @@ def test_live_run_reports_the_report_process(quick_seed7):
     procs = quick_seed7.report['processes']
     assert procs['report']['max_rss_mb'] > 0 and procs['report']['cpu_s'] > 0
     assert procs['orchestrator']['max_rss_mb'] > 0
+    for name in ('dynamics', 'fog', 'recorder', 'calibrator'):
+        assert 0 < procs[name]['start_cpu_s'] < procs[name]['cpu_s'], (name, procs[name])
+        assert procs[name]['wakeups'] > 0
     ctx = json.loads((quick_seed7.out / CONTEXT).read_text())
     assert ctx['counts']['recorded'] == quick_seed7.report['messages']
     assert int(ctx['params']['sim.seed']) == 7
