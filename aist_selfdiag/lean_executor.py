@@ -9,25 +9,28 @@ takes every queued message of each ready subscription before waiting again.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 
 class LeanExecutor:
-    """Spins a single node whose entities are all created before the first spin.
+    """Spins one node, or several in one process, whose entities all exist before the
+    first spin.
 
     With coalesce_s > 0 a wake-up by a message is followed by a sleep of that many
     seconds before everything queued is taken, so a burst costs one wake-up, not one
     per message.
     """
 
-    def __init__(self, node: Node, coalesce_s: float = 0.0):
-        self.node = node
+    def __init__(self, node: Node | Sequence[Node], coalesce_s: float = 0.0):
+        nodes = [node] if isinstance(node, Node) else list(node)
+        self.nodes = nodes
         self.coalesce_s = coalesce_s
-        self.subs = list(node.subscriptions)
-        self.timers = list(node.timers)
-        self._context = node.context
+        self.subs = [s for n in nodes for s in n.subscriptions]
+        self.timers = [t for n in nodes for t in n.timers]
+        self._context = nodes[0].context
 
     def spin_once(self, timeout_sec: float) -> int:
         """Wait up to timeout_sec, then handle everything ready; returns messages taken."""

@@ -73,6 +73,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help='replay: the star-tracker topic (geometry_msgs/QuaternionStamped)')
     ap.add_argument('--domain-id', type=int, default=None,
                     help='ROS_DOMAIN_ID to use (default: a free one)')
+    ap.add_argument('--single-process', action='store_true',
+                    help='run every node in one process (same topics, bag and results)')
     ap.add_argument('--no-progress', action='store_true', help='no progress display')
     return ap.parse_args(argv)
 
@@ -84,10 +86,12 @@ def default_out() -> Path:
 class GraphSession:
     """The processes of one run, the orchestrator's own ROS node, and the commands."""
 
-    def __init__(self, params: dict[str, Any], out: Path, nodes: tuple[str, ...]):
+    def __init__(self, params: dict[str, Any], out: Path, nodes: tuple[str, ...],
+                 single_process: bool = False):
         self.params = params
         self.out = out
         self.nodes = nodes
+        self.single_process = single_process
         self.procs: list[NodeProcess] = []
         self.reports: dict[str, dict[str, int]] = {}
         self.ready: set[str] = set()
@@ -115,8 +119,12 @@ class GraphSession:
         params_file = self.out / 'params.yaml'
         write_params_file(p, params_file)
         env = lease.env()
-        for name in self.nodes:
-            self.procs.append(NodeProcess(name, params_file, self.out / 'logs', env))
+        if self.single_process:
+            self.procs.append(NodeProcess('graph', params_file, self.out / 'logs', env,
+                                          composed=self.nodes))
+        else:
+            for name in self.nodes:
+                self.procs.append(NodeProcess(name, params_file, self.out / 'logs', env))
         os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID',
                                                 'ROS_AUTOMATIC_DISCOVERY_RANGE',
                                                 'RMW_IMPLEMENTATION')})
@@ -297,7 +305,8 @@ class LiveRun:
         self.bag = self.out / 'bag'
         if self.bag.exists():
             raise ConfigError(f'output {self.bag} exists; choose another --out')
-        self.session = GraphSession(self.params, self.out, graph.LIVE_NODES)
+        self.session = GraphSession(self.params, self.out, graph.LIVE_NODES,
+                                    single_process=args.single_process)
         self.plans_sent = 0
         self.worst_channel: int | None = None
         self.verdicts: list[dict[str, Any]] = []
@@ -444,7 +453,8 @@ class ReplayRun:
         self.bag_summary = self.bag.summary()
         self.bag = None  # the player reads it again; the nodes fork from a small process
         self.out = args.out or default_out()
-        self.session = GraphSession(self.params, self.out, graph.REPLAY_NODES)
+        self.session = GraphSession(self.params, self.out, graph.REPLAY_NODES,
+                                    single_process=args.single_process)
         self.session.progress_node = 'calibrator'
         self.show_progress = not args.no_progress
 

@@ -50,12 +50,18 @@ class DomainLease:
 class NodeProcess:
     """One node of the graph in its own Python process."""
 
-    def __init__(self, name: str, params_file: Path, log_dir: Path, env: dict[str, str]):
+    def __init__(self, name: str, params_file: Path, log_dir: Path, env: dict[str, str],
+                 composed: tuple[str, ...] = ()):
+        """Node ``name`` in its own process; with composed, those nodes in one (``name``)."""
         self.name = name
         self.log_path = log_dir / f'{name}.log'
         self._log = open(self.log_path, 'w')  # noqa: SIM115 - lives as long as the child
-        cmd = [sys.executable, '-m', f'aist_selfdiag.nodes.{name}', '--ros-args',
-               '--params-file', str(params_file), '-r', f'__node:={name}']
+        if composed:
+            cmd = [sys.executable, '-m', 'aist_selfdiag.composed', ','.join(composed),
+                   '--ros-args', '--params-file', str(params_file)]
+        else:
+            cmd = [sys.executable, '-m', f'aist_selfdiag.nodes.{name}', '--ros-args',
+                   '--params-file', str(params_file), '-r', f'__node:={name}']
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env)
         self.pid = self.proc.pid

@@ -65,11 +65,11 @@ class SimNode(Node):
         self._pubs[name] = pub
         self.counts[name] = 0
         publish = pub.publish
-        serialize = wire.serialize
+        to_bytes = wire.to_bytes
         counts = self.counts
 
         def send(msg: Any) -> None:
-            publish(bytes(serialize(msg, msg.__msgtype__)))
+            publish(to_bytes(msg))
             counts[name] += 1
 
         return send

@@ -64,5 +64,12 @@ def make(msgtype: str, **fields: Any) -> Any:
 
 
 def to_bytes(msg: Any) -> bytes:
-    """Canonical CDR bytes of a rosbags message."""
-    return bytes(serialize(msg, msg.__msgtype__))
+    """Canonical CDR bytes of a rosbags message, zero-padded to a multiple of 4 bytes.
+
+    Fast DDS pads a payload sent to another process that way but delivers one inside the
+    process as it is; padding here makes the bytes the same either way (a separate or a
+    single-process run records the same bag).
+    """
+    data = bytes(serialize(msg, msg.__msgtype__))
+    pad = -len(data) % 4
+    return data + b'\0' * pad if pad else data

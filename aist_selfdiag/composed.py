@@ -1,0 +1,73 @@
+"""Every node of a run in one process (``run_all.py --single-process``).
+
+The same node classes as in the separate processes, in one rclpy context and one wait
+set. Fast DDS delivers between them inside the process, so no reader process has to be
+woken per message. The topics, the lockstep and the bag stay the same, and so do the
+results: each node still processes by stamp.
+
+    python -m aist_selfdiag.composed NODE[,NODE...] --ros-args --params-file FILE
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import rclpy
+from rclpy.utilities import remove_ros_args
+
+from aist_selfdiag.config import ConfigError
+from aist_selfdiag.lean_executor import LeanExecutor
+from aist_selfdiag.sim_node import SimNode
+
+NODE_CLASSES = {
+    'dynamics': 'DynamicsNode', 'fog': 'FogNode', 'star_tracker': 'StarTrackerNode',
+    'attitude_controller': 'AttitudeControllerNode', 'calibrator': 'CalibratorNode',
+    'noise_estimator': 'NoiseEstimatorNode', 'recorder': 'RecorderNode', 'player': 'PlayerNode',
+}
+
+
+def node_class(name: str) -> type[SimNode]:
+    """The class of a graph node, from its module in aist_selfdiag.nodes."""
+    if name not in NODE_CLASSES:
+        raise ConfigError(f'unknown node {name!r} (known: {", ".join(NODE_CLASSES)})')
+    module = importlib.import_module(f'aist_selfdiag.nodes.{name}')
+    return getattr(module, NODE_CLASSES[name])
+
+
+def main() -> None:
+    args = remove_ros_args(sys.argv)[1:]
+    if len(args) != 1:
+        print('usage: python -m aist_selfdiag.composed NODE[,NODE...] --ros-args ...',
+              file=sys.stderr)
+        sys.exit(2)
+    rclpy.init(args=sys.argv)
+    nodes: list[SimNode] = []
+    code = 0
+    try:
+        classes = [node_class(n) for n in args[0].split(',') if n]
+        nodes = [cls() for cls in classes]
+        executor = LeanExecutor(nodes)
+        while rclpy.ok() and not all(n.finished for n in nodes):
+            busy = any(n.has_work() for n in nodes)
+            executor.spin_once(timeout_sec=0.0 if busy else 0.5)
+            for n in nodes:
+                n.work()
+    except KeyboardInterrupt:
+        code = 130
+    except ConfigError as exc:
+        print(f'{sys.argv[0]}: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        for n in nodes:
+            try:
+                n.on_shutdown()
+            finally:
+                n.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    sys.exit(code)
+
+
+if __name__ == '__main__':
+    main()
