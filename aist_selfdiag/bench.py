@@ -18,10 +18,10 @@ from typing import Any
 RUN_ALL = Path(__file__).resolve().parent.parent / 'scripts' / 'run_all.py'
 
 
-def run_once(scenario: str, seed: int, out: Path) -> dict[str, Any]:
+def run_once(scenario: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
     """One live run; the figures bench reports, from its report.json."""
     proc = subprocess.run([sys.executable, str(RUN_ALL), '--scenario', scenario, '--seed',
-                           str(seed), '--out', str(out), '--no-progress'],
+                           str(seed), '--out', str(out), '--no-progress', *extra],
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f'{scenario}: {proc.stderr.strip().splitlines()[-1:]}')
@@ -35,10 +35,10 @@ def run_once(scenario: str, seed: int, out: Path) -> dict[str, Any]:
     }
 
 
-def replay_once(bag: Path, out: Path) -> dict[str, Any]:
+def replay_once(bag: Path, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
     """One replay of a bag; its figures, from calibration.json."""
     proc = subprocess.run([sys.executable, str(RUN_ALL), '--replay', str(bag), '--out',
-                           str(out), '--no-progress'], capture_output=True, text=True)
+                           str(out), '--no-progress', *extra], capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f'replay: {proc.stderr.strip().splitlines()[-1:]}')
     doc = json.loads((out / 'calibration.json').read_text())
@@ -95,7 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--replay', action='store_true',
                     help='replay the paper scenario\'s bag (recorded first unless --bag)')
     ap.add_argument('--bag', type=Path, default=None, help='with --replay: the bag to replay')
+    ap.add_argument('--single-process', action='store_true',
+                    help='run the nodes in one process (run_all.py --single-process)')
     args = ap.parse_args(argv)
+    extra = ('--single-process',) if args.single_process else ()
+    mode = ' (single process)' if args.single_process else ''
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix='aist_bench_') as tmp:
         if args.replay:
@@ -106,18 +110,18 @@ def main(argv: list[str] | None = None) -> int:
                 bag = Path(tmp) / 'paper_for_replay' / 'bag'
             runs = []
             for i in range(args.runs):
-                runs.append(replay_once(bag, Path(tmp) / f'replay{i}'))
+                runs.append(replay_once(bag, Path(tmp) / f'replay{i}', extra))
                 print(f'replay run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
             results['replay'] = summarise(runs)
-            print(table(f'replay of {bag}', results['replay']), flush=True)
+            print(table(f'replay of {bag}{mode}', results['replay']), flush=True)
             args.scenarios = ''
         for name in filter(None, args.scenarios.split(',')):
             runs = []
             for i in range(args.runs):
-                runs.append(run_once(name, args.seed, Path(tmp) / f'{name}{i}'))
+                runs.append(run_once(name, args.seed, Path(tmp) / f'{name}{i}', extra))
                 print(f'{name} run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
             results[name] = summarise(runs)
-            print(table(name, results[name]), flush=True)
+            print(table(name + mode, results[name]), flush=True)
     if len(results) >= 2:
         names = list(results)
         a, b = results[names[0]], results[names[-1]]
