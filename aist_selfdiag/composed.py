@@ -13,12 +13,10 @@ from __future__ import annotations
 import importlib
 import sys
 
-import rclpy
 from rclpy.utilities import remove_ros_args
 
 from aist_selfdiag.config import ConfigError
-from aist_selfdiag.lean_executor import LeanExecutor
-from aist_selfdiag.sim_node import SimNode
+from aist_selfdiag.sim_node import SimNode, run_nodes
 
 NODE_CLASSES = {
     'dynamics': 'DynamicsNode', 'fog': 'FogNode', 'star_tracker': 'StarTrackerNode',
@@ -41,32 +39,12 @@ def main() -> None:
         print('usage: python -m aist_selfdiag.composed NODE[,NODE...] --ros-args ...',
               file=sys.stderr)
         sys.exit(2)
-    rclpy.init(args=sys.argv)
-    nodes: list[SimNode] = []
-    code = 0
     try:
         classes = [node_class(n) for n in args[0].split(',') if n]
-        nodes = [cls() for cls in classes]
-        executor = LeanExecutor(nodes)
-        while rclpy.ok() and not all(n.finished for n in nodes):
-            busy = any(n.has_work() for n in nodes)
-            executor.spin_once(timeout_sec=0.0 if busy else 0.5)
-            for n in nodes:
-                n.work()
-    except KeyboardInterrupt:
-        code = 130
     except ConfigError as exc:
         print(f'{sys.argv[0]}: {exc}', file=sys.stderr)
-        code = 2
-    finally:
-        for n in nodes:
-            try:
-                n.on_shutdown()
-            finally:
-                n.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    sys.exit(code)
+        sys.exit(2)
+    run_nodes(classes)
 
 
 if __name__ == '__main__':

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Sequence
 from typing import Any, Callable
 
 import rclpy
@@ -190,27 +191,40 @@ def follower_settings(node: SimNode) -> float:
 
 
 def run_node(factory: Callable[[], SimNode]) -> None:
-    """Entry point of a node process: spin until shutdown; one-line errors, no traceback."""
+    """Entry point of a node process."""
+    run_nodes([factory])
+
+
+def run_nodes(factories: Sequence[Callable[[], SimNode]]) -> None:
+    """Entry point of a process with one node, or several composed in one wait set.
+
+    Spins until every node has been told to shut down; one-line errors, no traceback.
+    """
     rclpy.init(args=sys.argv)
-    node = None
+    nodes: list[SimNode] = []
     code = 0
     try:
-        node = factory()
-        executor = LeanExecutor(node, follower_settings(node))
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.0 if node.has_work() else 0.5)
-            node.work()
+        for factory in factories:
+            nodes.append(factory())
+        # Bursts and a lower priority only for a follower alone in its process.
+        coalesce_s = follower_settings(nodes[0]) if len(nodes) == 1 else 0.0
+        executor = LeanExecutor(nodes, coalesce_s)
+        while rclpy.ok() and not all(n.finished for n in nodes):
+            busy = any(n.has_work() for n in nodes)
+            executor.spin_once(timeout_sec=0.0 if busy else 0.5)
+            for n in nodes:
+                n.work()
     except KeyboardInterrupt:
         code = 130
     except ConfigError as exc:
         print(f'{sys.argv[0]}: {exc}', file=sys.stderr)
         code = 2
     finally:
-        if node is not None:
+        for n in nodes:
             try:
-                node.on_shutdown()
+                n.on_shutdown()
             finally:
-                node.destroy_node()
+                n.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
     sys.exit(code)
