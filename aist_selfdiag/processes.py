@@ -125,13 +125,17 @@ class NodeProcess:
         return lines[-1] if lines else ''
 
     def stop(self, timeout: float = 10.0) -> int | None:
-        """SIGINT, then SIGTERM, then SIGKILL to this PID only, until it has exited."""
+        """SIGINT, then SIGTERM, then SIGKILL to this PID only, until it has exited.
+
+        Each is followed by SIGCONT, so a stopped (stalled) process ends too.
+        """
         for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0),
                           (signal.SIGKILL, 3.0)):
             if self.poll() is not None:
                 break
             try:
                 os.kill(self.pid, sig)
+                os.kill(self.pid, signal.SIGCONT)  # a stopped process handles it only then
             except ProcessLookupError:
                 break
             if self.wait(wait) is not None:

@@ -115,6 +115,34 @@ def test_killed_node_is_named_and_the_run_stops(tmp_path):
     assert not [k for k in kids if alive(k)], 'node processes survived'
 
 
+def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
+    deadline_s = 3.0
+    params = tmp_path / 'deadline.yaml'
+    params.write_text(f'/**:\n  ros__parameters:\n    sim.lockstep_deadline_s: {deadline_s}\n')
+    out = tmp_path / 'run'
+    proc = subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
+                             'quick', '--seed', '5', '--params', str(params), '--out', str(out)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    kids = wait_running(proc)
+    fog = [k for k in kids if 'aist_selfdiag.nodes.fog ' in cmdline(k)]
+    assert len(fog) == 1
+    t0 = time.monotonic()
+    os.kill(fog[0], signal.SIGSTOP)  # alive but silent: only the deadline can end the run
+    _, stderr = proc.communicate(timeout=120)
+    waited = time.monotonic() - t0
+    assert proc.returncode == 1, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'no progress for 3 s' in lines[0], stderr
+    assert 'Traceback' not in stderr
+    assert deadline_s < waited < deadline_s + 15.0, waited
+    report = json.loads((out / 'report.json').read_text())
+    assert report['status'] == 'failed' and report['exit_code'] == 1
+    n, end_s = bag_end_s(out / 'bag')
+    assert n > 0 and end_s < 1560.0
+    time.sleep(0.5)
+    assert not [k for k in kids if alive(k)], 'node processes survived'
+
+
 def test_two_runs_at_once_do_not_hear_each_other(quick_seed7, tmp_path):
     assert quick_seed7.proc.returncode == 0
     procs = [subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
