@@ -329,30 +329,24 @@ class LsqCalibrator:
     def _refresh(self) -> None:
         """G^-1, bias, transition partials W and gyro noise N for the current parameters."""
         p = self._p
-        if not self.excluded:
-            gi = inv3(self._g0 + (self._lin @ p).reshape(3, 3))
-            self._gi = gi.ravel().tolist()
-            self._b = p[_B].tolist()
-            # W[3 m + j, c] = -G^-1[j, c mod 3] mrow[m, c]: the transition block -G^-1 M_m.
-            np.multiply((-gi)[None, :, self._col_channel], self._mrow[:, None, :],
-                        out=self._w4)
-            self._noise = (gi * self._arw2) @ gi.T  # rad^2/s per s of propagation
-            return
         g = self._g0 + (self._lin @ p).reshape(3, 3)
         b = p[_B].tolist()
-        arw2 = self._arw2.copy()
-        for j in self.excluded:  # see the class doc
-            g[j] = self._g0[j]
-            b[j] = 0.0
-            arw2[j] = self._ref.variance(self._g0[j]) * self._ref_tau
-        self._ref_reading = (self._g0 @ self._ref.rate).tolist()
+        arw2 = self._arw2
+        if self.excluded:  # see the class doc
+            arw2 = arw2.copy()
+            for j in self.excluded:
+                g[j] = self._g0[j]
+                b[j] = 0.0
+                arw2[j] = self._ref.variance(self._g0[j]) * self._ref_tau
+            self._ref_reading = (self._g0 @ self._ref.rate).tolist()
         gi = inv3(g)
         self._gi = gi.ravel().tolist()
         self._b = b
+        # W[3 m + j, c] = -G^-1[j, c mod 3] mrow[m, c]: the transition block -G^-1 M_m.
         np.multiply((-gi)[None, :, self._col_channel], self._mrow[:, None, :], out=self._w4)
         for j in self.excluded:
             self._w4[:, :, j::3] = 0.0
-        self._noise = (gi * arw2) @ gi.T
+        self._noise = (gi * arw2) @ gi.T  # rad^2/s per s of propagation
 
     def _used(self, y: list) -> list:
         """The reading with the excluded channels replaced by the reference rate."""

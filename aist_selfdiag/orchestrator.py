@@ -34,6 +34,7 @@ from aist_selfdiag.config import (
 )
 from aist_selfdiag.processes import DomainLease, NodeProcess, wait_all
 from aist_selfdiag.scenario import Scenario, load_scenario, resolve_axis
+from aist_selfdiag.stamps import from_msg
 from aist_selfdiag.validation import validate_params
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -161,7 +162,7 @@ class GraphSession:
         self.executor.add_node(self.node)
 
     def _on_diagnostics(self, msg) -> None:
-        self.diagnostics[msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec] = msg
+        self.diagnostics[from_msg(msg.header.stamp)] = msg
 
     def _on_status(self, msg) -> None:
         self.status[msg.node] = msg

@@ -52,6 +52,7 @@ from aist_selfdiag.gyro_calibration import (
     SegmentDetector,
     identity_estimate,
 )
+from aist_selfdiag.quaternion import check_quaternion
 from aist_selfdiag.self_diagnosis import (
     ERROR,
     LEVEL_NAMES,
@@ -164,9 +165,6 @@ class CalibratorNode(SimNode):
         self.imu_msg = wire.make('sensor_msgs/msg/Imu')
         self.imu_msg.header.frame_id = 'body'
         self.imu_msg.linear_acceleration_covariance[0] = -1.0
-
-    def expected_publishers(self, name: str) -> int:
-        return 1
 
     @property
     def lsq(self) -> LsqCalibrator:
@@ -362,9 +360,9 @@ class CalibratorNode(SimNode):
         self.guard.call(t, 'add_star_tracker', t, q)
         if self.detector is not None:
             self.detector.add_star_tracker(t, q)
-        n = float(np.linalg.norm(q))
-        if abs(n - 1.0) < 1e-3:
-            self.monitor.add_star_tracker(t, q / n)
+        qn, _ = check_quaternion(q)
+        if qn is not None:
+            self.monitor.add_star_tracker(t, np.array(qn))
 
     def _input_complete(self, t: int) -> bool:
         """Every sample up to t has arrived (replay: all the player sent)."""
@@ -445,11 +443,8 @@ class CalibratorNode(SimNode):
                 'fault_onset_s': '' if fault is None else _time(fault.onset_ns),
                 'fault_detected_s': '' if fault is None else _time(fault.detected_ns),
             }
-            statuses.append(wire.make(
-                'diagnostic_msgs/msg/DiagnosticStatus', level=level,
-                name=f'fog/channel_{i + 1}', message=message, hardware_id=f'FOG{i + 1}',
-                values=[wire.make('diagnostic_msgs/msg/KeyValue', key=k, value=_fmt(v))
-                        for k, v in values.items()]))
+            statuses.append(_status(level, f'fog/channel_{i + 1}', message, f'FOG{i + 1}',
+                                    values))
         statuses.append(self._star_tracker_status())
         msg = wire.make('diagnostic_msgs/msg/DiagnosticArray',
                         header=wire.Header(stamp=wire.stamp(t), frame_id='fog'),
@@ -477,11 +472,16 @@ class CalibratorNode(SimNode):
             'dropout_detected_s': '' if last is None else _time(last.detected_ns),
             'dropout_end_s': '' if last is None or last.end_ns is None else _time(last.end_ns),
         }
-        return wire.make(
-            'diagnostic_msgs/msg/DiagnosticStatus', level=level, name='star_tracker',
-            message=message, hardware_id='star_tracker',
-            values=[wire.make('diagnostic_msgs/msg/KeyValue', key=k, value=_fmt(v))
-                    for k, v in values.items()])
+        return _status(level, 'star_tracker', message, 'star_tracker', values)
+
+
+def _status(level: int, name: str, message: str, hardware_id: str, values: dict):
+    """A diagnostic_msgs/DiagnosticStatus with its values as key/value strings."""
+    return wire.make(
+        'diagnostic_msgs/msg/DiagnosticStatus', level=level, name=name, message=message,
+        hardware_id=hardware_id,
+        values=[wire.make('diagnostic_msgs/msg/KeyValue', key=k, value=_fmt(v))
+                for k, v in values.items()])
 
 
 def _time(t_ns: int) -> str:
