@@ -66,6 +66,9 @@ def wait_running(proc: subprocess.Popen, timeout: float = 90.0) -> list[int]:
         dyn = [k for k in kids if 'aist_selfdiag.nodes.dynamics' in cmdline(k)]
         if len(kids) >= 7 and dyn and cpu_s(dyn[0]) > 3.0:
             return kids
+        if proc.poll() is not None:
+            raise AssertionError(f'the run ended early ({proc.returncode}): '
+                                 f'{proc.stderr.read().strip()}')
         time.sleep(0.2)
     proc.kill()
     raise AssertionError('the run did not start')
@@ -116,7 +119,7 @@ def test_killed_node_is_named_and_the_run_stops(tmp_path):
 
 
 def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
-    deadline_s = 3.0
+    deadline_s = 10.0  # short, yet long enough that a loaded machine does not trip it
     params = tmp_path / 'deadline.yaml'
     params.write_text(f'/**:\n  ros__parameters:\n    sim.lockstep_deadline_s: {deadline_s}\n')
     out = tmp_path / 'run'
@@ -132,7 +135,7 @@ def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
     waited = time.monotonic() - t0
     assert proc.returncode == 1, stderr
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and 'no progress for 3 s' in lines[0], stderr
+    assert len(lines) == 1 and f'no progress for {deadline_s:g} s' in lines[0], stderr
     assert 'Traceback' not in stderr
     assert deadline_s < waited < deadline_s + 15.0, waited
     report = json.loads((out / 'report.json').read_text())
