@@ -6,7 +6,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from aist_selfdiag.monte_carlo import main  # noqa: E402
+from aist_selfdiag.runtime.monte_carlo import main
 
 if __name__ == '__main__':
     sys.exit(main())

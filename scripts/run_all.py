@@ -6,7 +6,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from aist_selfdiag.orchestrator import main  # noqa: E402
+from aist_selfdiag.runtime.orchestrator import main
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -1,6 +1,6 @@
 """Bags for replay tests, written with rosbags as another tool would write them.
 
-write_foreign_bag makes a long good bag with known FOG errors (synthetic_data); the case
+write_foreign_bag makes a long good bag with known FOG errors (plant.synthetic); the case
 writers (CASES, write_case) each make one defect on an otherwise good small bag and say
 what reading it must give. Log times are the stamps plus a small receive latency (gyro
 1.5-2.5 ms, star tracker 20-40 ms), so log order and stamp order differ across topics.
@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
-from aist_selfdiag.bag_types import typestore
-from aist_selfdiag.fog_model import DEG_H, DEG_RT_H, FogParams
-from aist_selfdiag.star_tracker_model import StarTrackerParams
-from aist_selfdiag.synthetic_data import PlanItem, out_and_back_plan, synthetic_run
+from aist_selfdiag.bag.types import typestore
+from aist_selfdiag.common.units import DEG_H, DEG_RT_H
+from aist_selfdiag.plant.fog import FogParams
+from aist_selfdiag.plant.star_tracker import StarTrackerParams
+from aist_selfdiag.plant.synthetic import PlanItem, out_and_back_plan, synthetic_run
 
 IMU = 'sensor_msgs/msg/Imu'
 QUATERNION = 'geometry_msgs/msg/QuaternionStamped'
@@ -62,7 +63,7 @@ def small_plan() -> list[PlanItem]:
 
 def make_run(seed: int, fog: FogParams, gyro_hz: float, st_hz: float,
              plan: Sequence[PlanItem], hold0_s: float) -> dict:
-    """synthetic_data.synthetic_run with the default star tracker."""
+    """plant.synthetic.synthetic_run with the default star tracker."""
     return synthetic_run(seed, fog, StarTrackerParams(), gyro_hz=gyro_hz, st_hz=st_hz,
                          plan=plan, hold0_s=hold0_s)
 

@@ -6,16 +6,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.attitude_control import (
+from aist_selfdiag.common.slew import SlewProfile, rotation_to
+from aist_selfdiag.onboard.control import (
     AttitudeController,
     ControllerParams,
     ManeuverSequencer,
-    SlewProfile,
     controller_gains,
-    rotation_to,
     wheel_torques,
 )
-from aist_selfdiag.spacecraft_dynamics import SpacecraftDynamics, SpacecraftParams
+from aist_selfdiag.plant.dynamics import SpacecraftDynamics, SpacecraftParams
 
 DEG = math.radians(1.0)
 ACC = math.radians(0.02)

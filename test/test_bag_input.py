@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import CompressionMode, StoragePlugin
 
-from aist_selfdiag.bag_input import FLAG_KEYS, SKIP_KEYS, BagError, open_bag
-from aist_selfdiag.bag_types import typestore
-from aist_selfdiag.synthetic_data import interleave
+from aist_selfdiag.bag.input import FLAG_KEYS, SKIP_KEYS, BagError, open_bag
+from aist_selfdiag.bag.types import typestore
+from aist_selfdiag.plant.synthetic import interleave
 
 IMU_T, ATT_T = bf.IMU_TOPIC, bf.ATTITUDE_TOPIC
 

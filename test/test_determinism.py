@@ -7,7 +7,7 @@ from pathlib import Path
 from conftest import run_all
 from rosbags.highlevel import AnyReader
 
-from aist_selfdiag.bag_types import typestore
+from aist_selfdiag.bag.types import typestore
 
 
 def bag_messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:

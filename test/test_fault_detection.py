@@ -9,7 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from aist_selfdiag.fault_detection import (
+from aist_selfdiag.common.units import DEG_H
+from aist_selfdiag.onboard.calibration import LsqCalibrator, PaperCalibrator
+from aist_selfdiag.onboard.faults import (
     BIAS_JUMP,
     DROPOUT,
     NOISE,
@@ -18,10 +20,9 @@ from aist_selfdiag.fault_detection import (
     FaultDetector,
     FaultThresholds,
 )
-from aist_selfdiag.fog_model import DEG_H, datasheet_defaults
-from aist_selfdiag.gyro_calibration import LsqCalibrator, PaperCalibrator
-from aist_selfdiag.star_tracker_model import StarTrackerParams
-from aist_selfdiag.synthetic_data import interleave, out_and_back_plan, synthetic_run
+from aist_selfdiag.plant.fog import datasheet_defaults
+from aist_selfdiag.plant.star_tracker import StarTrackerParams
+from aist_selfdiag.plant.synthetic import interleave, out_and_back_plan, synthetic_run
 
 DEG = math.pi / 180.0
 FOG = datasheet_defaults()  # uncalibrated errors: 1000-2500 ppm, 1-3 mrad, 2-4 deg/h

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from aist_selfdiag.bag_streams import Streams
-from aist_selfdiag.figures import make_figures
+from aist_selfdiag.bag.streams import Streams
+from aist_selfdiag.report.figures import make_figures
 
 DEG = math.pi / 180.0
 RATE_HZ = 10.0
@@ -40,7 +40,7 @@ SLEWS = [('turns', 220.0, 280.0, 0, 1), ('turns', 300.0, 360.0, 0, -1),
 
 
 def _segments() -> list[dict]:
-    """Hold and slew segments of the synthetic scenario, as bag_streams builds them."""
+    """Hold and slew segments of the synthetic scenario, as bag.streams builds them."""
     segs = []
     for p_index, (name, a, b) in enumerate(PHASES):
         cursor, k = a, 0

@@ -6,16 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.fog_model import (
-    DEG_H,
-    FogModel,
-    FogParams,
-    axis_partials,
-    datasheet_defaults,
-    measurement_matrix,
-    mounting_matrices,
-    sensitive_axes,
-)
+from aist_selfdiag.common.geometry import axis_partials, mounting_matrices, sensitive_axes
+from aist_selfdiag.common.units import DEG_H
+from aist_selfdiag.plant.fog import FogModel, FogParams, datasheet_defaults, measurement_matrix
 
 MIS = np.array([[1.0e-3, -1.5e-3], [2.0e-3, 1.0e-3], [-2.5e-3, 3.0e-3]])
 

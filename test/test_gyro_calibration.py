@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.attitude_control import SlewProfile
-from aist_selfdiag.fog_model import DEG_H, FogModel, datasheet_defaults, measurement_matrix
-from aist_selfdiag.gyro_calibration import (
+from aist_selfdiag.common.quaternion import qexp, qlog, qmatrix, qmul
+from aist_selfdiag.common.slew import SlewProfile
+from aist_selfdiag.common.units import ARCSEC, DEG_H
+from aist_selfdiag.onboard.calibration import (
     LsqCalibrator,
     PaperCalibrator,
     SegmentDetector,
@@ -19,9 +20,9 @@ from aist_selfdiag.gyro_calibration import (
     linear_to_physical,
     physical_to_linear,
 )
-from aist_selfdiag.quaternion import qexp, qlog, qmatrix, qmul
-from aist_selfdiag.star_tracker_model import ARCSEC, StarTrackerParams
-from aist_selfdiag.synthetic_data import (
+from aist_selfdiag.plant.fog import FogModel, datasheet_defaults, measurement_matrix
+from aist_selfdiag.plant.star_tracker import StarTrackerParams
+from aist_selfdiag.plant.synthetic import (
     build_profiles,
     feed,
     interleave,

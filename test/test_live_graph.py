@@ -7,10 +7,10 @@ from collections import Counter
 import yaml
 from rosbags.highlevel import AnyReader
 
-from aist_selfdiag import graph
-from aist_selfdiag.bag_types import typestore
-from aist_selfdiag.config import load_params
-from aist_selfdiag.scenario import load_scenario
+from aist_selfdiag.bag.types import typestore
+from aist_selfdiag.runtime import graph
+from aist_selfdiag.runtime.config import load_params
+from aist_selfdiag.runtime.scenario import load_scenario
 
 
 def test_quick_run_exits_zero_and_writes_outputs(quick_seed7):

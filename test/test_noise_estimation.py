@@ -6,15 +6,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.fog_model import DEG_H, DEG_RT_H, FogModel, FogParams
-from aist_selfdiag.noise_estimation import (
+from aist_selfdiag.common.units import DEG_H, DEG_RT_H
+from aist_selfdiag.onboard.allan import allan_summary
+from aist_selfdiag.onboard.noise import (
     RateKalmanFilter,
     RecursiveMoments,
-    allan_summary,
     gravity_gradient_model,
 )
-from aist_selfdiag.spacecraft_dynamics import SpacecraftDynamics, SpacecraftParams
-from aist_selfdiag.star_tracker_model import StarTrackerModel, StarTrackerParams
+from aist_selfdiag.plant.dynamics import SpacecraftDynamics, SpacecraftParams
+from aist_selfdiag.plant.fog import FogModel, FogParams
+from aist_selfdiag.plant.star_tracker import StarTrackerModel, StarTrackerParams
 
 DEG = math.pi / 180.0
 J = np.array([[420.0, -5.0, 3.0], [-5.0, 470.0, -4.0], [3.0, -4.0, 330.0]])

@@ -15,7 +15,7 @@ from conftest import ROOT, RUN_ALL, run_all
 from rosbags.highlevel import AnyReader
 from test_determinism import bag_messages
 
-from aist_selfdiag.bag_types import typestore
+from aist_selfdiag.bag.types import typestore
 
 
 def children(pid: int) -> list[int]:

@@ -8,15 +8,15 @@ import sys
 
 from rosbags.highlevel import AnyReader
 
-from aist_selfdiag.bag_streams import read_streams
-from aist_selfdiag.bag_types import typestore
-from aist_selfdiag.report_job import CONTEXT
+from aist_selfdiag.bag.streams import read_streams
+from aist_selfdiag.bag.types import typestore
+from aist_selfdiag.report.job import CONTEXT
 
 
 def test_report_process_loads_neither_ros_nor_the_models():
     code = ('import sys\n'
-            'import aist_selfdiag.report_job, aist_selfdiag.report, aist_selfdiag.figures\n'
-            'import aist_selfdiag.scenario\n'
+            'import aist_selfdiag.report.job, aist_selfdiag.report.run_report, aist_selfdiag.report.figures\n'
+            'import aist_selfdiag.runtime.scenario\n'
             'bad = [m for m in ("rclpy", "scipy.spatial", "allantools") if m in sys.modules]\n'
             'print(",".join(bad))\n')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
@@ -50,7 +50,7 @@ def test_last_kind_keeps_only_the_final_message(quick_seed7):
 
 
 def test_failure_is_one_line_and_exit_1(tmp_path):
-    proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report_job', str(tmp_path)],
+    proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report.job', str(tmp_path)],
                           capture_output=True, text=True)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
@@ -60,6 +60,6 @@ def test_failure_is_one_line_and_exit_1(tmp_path):
 
 
 def test_usage_error_is_exit_2():
-    proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report_job'],
+    proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report.job'],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and 'usage' in proc.stderr

@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 
-from aist_selfdiag.fog_model import datasheet_defaults, measurement_matrix
-from aist_selfdiag.self_diagnosis import ERROR, OK, ChannelMonitor
-from aist_selfdiag.star_tracker_model import StarTrackerParams
-from aist_selfdiag.synthetic_data import interleave, out_and_back_plan, synthetic_run
+from aist_selfdiag.onboard.diagnosis import ERROR, OK, ChannelMonitor
+from aist_selfdiag.plant.fog import datasheet_defaults, measurement_matrix
+from aist_selfdiag.plant.star_tracker import StarTrackerParams
+from aist_selfdiag.plant.synthetic import interleave, out_and_back_plan, synthetic_run
 
 DEG = math.pi / 180.0
 

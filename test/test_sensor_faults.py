@@ -20,18 +20,19 @@ import pytest
 import yaml
 from conftest import ROOT, run_all
 
-from aist_selfdiag.config import ConfigError, read_params_file
-from aist_selfdiag.fog_model import DEG_H, FogModel, datasheet_defaults
-from aist_selfdiag.scenario import load_scenario
-from aist_selfdiag.sensor_faults import (
+from aist_selfdiag.common.units import DEG_H
+from aist_selfdiag.plant.faults import (
     FaultEvent,
     FogFaults,
     StarTrackerFaults,
-    fault_report,
     from_param,
     parse_faults,
     to_param,
 )
+from aist_selfdiag.plant.fog import FogModel, datasheet_defaults
+from aist_selfdiag.report.faults import fault_report
+from aist_selfdiag.runtime.config import ConfigError, read_params_file
+from aist_selfdiag.runtime.scenario import load_scenario
 
 DEG = math.pi / 180.0
 QUICK = yaml.safe_load((ROOT / 'aist_selfdiag' / 'scenarios' / 'quick.yaml').read_text())

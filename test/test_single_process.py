@@ -13,7 +13,7 @@ from conftest import ROOT, run_all
 from rosbags.highlevel import AnyReader
 from test_determinism import bag_messages
 
-from aist_selfdiag.bag_types import typestore
+from aist_selfdiag.bag.types import typestore
 
 
 def test_live_run_in_one_process_gives_the_same_bag(quick_seed7, tmp_path):

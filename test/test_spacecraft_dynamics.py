@@ -6,16 +6,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.spacecraft_dynamics import (
+from aist_selfdiag.common.orbit import (
     EARTH_MU,
     EARTH_RADIUS,
     CircularOrbit,
-    SpacecraftDynamics,
-    SpacecraftParams,
-    _omega_matrix,
     body_from_eci,
     gravity_gradient_torque,
 )
+from aist_selfdiag.plant.dynamics import SpacecraftDynamics, SpacecraftParams, _omega_matrix
 
 FULL_J = np.array([[420.0, -5.0, 3.0], [-5.0, 470.0, -4.0], [3.0, -4.0, 330.0]])
 DIAG_J = np.diag([420.0, 470.0, 330.0])

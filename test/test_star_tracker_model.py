@@ -6,12 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.star_tracker_model import (
-    ARCSEC,
-    StarTrackerModel,
-    StarTrackerParams,
-    boresight_frame,
-)
+from aist_selfdiag.common.geometry import boresight_frame
+from aist_selfdiag.common.units import ARCSEC
+from aist_selfdiag.plant.star_tracker import StarTrackerModel, StarTrackerParams
 
 
 def errors(params: StarTrackerParams, n: int, seed: int) -> np.ndarray:

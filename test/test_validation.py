@@ -13,9 +13,9 @@ import pytest
 import yaml
 from conftest import run_all
 
-from aist_selfdiag.config import ConfigError, load_params, read_params_file
-from aist_selfdiag.scenario import load_scenario
-from aist_selfdiag.validation import validate_params
+from aist_selfdiag.runtime.config import ConfigError, load_params, read_params_file
+from aist_selfdiag.runtime.scenario import load_scenario
+from aist_selfdiag.runtime.validation import validate_params
 
 NAN, INF = math.nan, math.inf
 INERTIA = [420.0, -5.0, 3.0, -5.0, 470.0, -4.0, 3.0, -4.0, 330.0]

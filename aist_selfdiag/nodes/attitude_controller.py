@@ -15,11 +15,11 @@ from geometry_msgs.msg import QuaternionStamped
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 
-from aist_selfdiag import wire
-from aist_selfdiag.attitude_control import AttitudeController, ManeuverSequencer
-from aist_selfdiag.config import Timing, controller_params, num, vec
-from aist_selfdiag.sim_node import SimNode, run_node
-from aist_selfdiag.stamps import from_msg
+from aist_selfdiag.onboard.control import AttitudeController, ManeuverSequencer
+from aist_selfdiag.runtime import wire
+from aist_selfdiag.runtime.config import Timing, controller_params, num, vec
+from aist_selfdiag.runtime.sim_node import SimNode, run_node
+from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag_msgs.msg import ManeuverPlan
 
 

@@ -15,7 +15,7 @@ per-control-instant /maneuver/phase say what has arrived; in replay (any rates, 
 player) a sample waits for a later sample of the other stream, and the player's "done"
 lets the last ones through. Without /maneuver/phase the segments come from the data.
 
-Sensor faults (fault_detection): the raw readings and every star-tracker sample go first
+Sensor faults (onboard.faults): the raw readings and every star-tracker sample go first
 through the fast fault checks. A FOG channel found faulty is ERROR from then on and is
 no longer used: both estimators go back to a copy from before the fault's onset bound
 and replay the data since then without it (its parameters keep their last estimate),
@@ -36,32 +36,32 @@ from geometry_msgs.msg import QuaternionStamped
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import Imu
 
-from aist_selfdiag import graph, wire
-from aist_selfdiag.config import Timing, fog_params, num, star_tracker_params
-from aist_selfdiag.fault_detection import (
-    DESCRIPTION,
-    EstimatorGuard,
-    Fault,
-    FaultDetector,
-    FaultThresholds,
-)
-from aist_selfdiag.gyro_calibration import (
+from aist_selfdiag.common.quaternion import check_quaternion
+from aist_selfdiag.onboard.calibration import (
     CalibrationEstimate,
     LsqCalibrator,
     PaperCalibrator,
     SegmentDetector,
     identity_estimate,
 )
-from aist_selfdiag.quaternion import check_quaternion
-from aist_selfdiag.self_diagnosis import (
+from aist_selfdiag.onboard.diagnosis import (
     ERROR,
     LEVEL_NAMES,
     OK,
     ChannelMonitor,
     DiagnosisThresholds,
 )
-from aist_selfdiag.sim_node import SimNode, run_node
-from aist_selfdiag.stamps import from_msg
+from aist_selfdiag.onboard.faults import (
+    DESCRIPTION,
+    EstimatorGuard,
+    Fault,
+    FaultDetector,
+    FaultThresholds,
+)
+from aist_selfdiag.runtime import graph, wire
+from aist_selfdiag.runtime.config import Timing, fog_params, num, star_tracker_params
+from aist_selfdiag.runtime.sim_node import SimNode, run_node
+from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand, SimStatus
 
 DEG = math.pi / 180.0

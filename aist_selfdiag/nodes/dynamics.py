@@ -13,11 +13,11 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 
-from aist_selfdiag import graph, wire
-from aist_selfdiag.config import DEG, ConfigError, Timing, num, spacecraft_params, vec
-from aist_selfdiag.sim_node import SimNode, run_node
-from aist_selfdiag.spacecraft_dynamics import SpacecraftDynamics
-from aist_selfdiag.stamps import from_msg
+from aist_selfdiag.plant.dynamics import SpacecraftDynamics
+from aist_selfdiag.runtime import graph, wire
+from aist_selfdiag.runtime.config import DEG, ConfigError, Timing, num, spacecraft_params, vec
+from aist_selfdiag.runtime.sim_node import SimNode, run_node
+from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag_msgs.msg import SimCommand, SimStatus
 
 

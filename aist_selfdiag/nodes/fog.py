@@ -3,7 +3,7 @@
 For each truth sample (the mean body rate over the last sample interval) it publishes one
 sensor_msgs/Imu whose angular_velocity.x/y/z are the readings of FOG 1, 2, 3 along their
 own sensitive axes (frame_id "fog"); orientation and linear acceleration are unreported.
-The scenario's FOG faults (parameter faults.events, see sensor_faults) act on the
+The scenario's FOG faults (parameter faults.events, see plant.faults) act on the
 readings after the model has drawn them.
 """
 
@@ -12,12 +12,12 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 
-from aist_selfdiag import wire
-from aist_selfdiag.config import Timing, fog_params, seed_sequence
-from aist_selfdiag.fog_model import FogModel
-from aist_selfdiag.sensor_faults import PARAM, FogFaults, from_param
-from aist_selfdiag.sim_node import SimNode, run_node
-from aist_selfdiag.stamps import from_msg
+from aist_selfdiag.plant.faults import PARAM, FogFaults, from_param
+from aist_selfdiag.plant.fog import FogModel
+from aist_selfdiag.runtime import wire
+from aist_selfdiag.runtime.config import Timing, fog_params, seed_sequence
+from aist_selfdiag.runtime.sim_node import SimNode, run_node
+from aist_selfdiag.runtime.stamps import from_msg
 
 FOG_STREAM = 1
 

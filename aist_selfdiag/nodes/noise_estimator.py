@@ -21,16 +21,16 @@ import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import Imu
 
-from aist_selfdiag import wire
-from aist_selfdiag.config import Timing, fog_params, num, spacecraft_params, vec
-from aist_selfdiag.noise_estimation import (
+from aist_selfdiag.common.orbit import CircularOrbit
+from aist_selfdiag.onboard.noise import (
     RateKalmanFilter,
     RecursiveMoments,
     gravity_gradient_model,
 )
-from aist_selfdiag.sim_node import SimNode, run_node
-from aist_selfdiag.spacecraft_dynamics import CircularOrbit
-from aist_selfdiag.stamps import from_msg
+from aist_selfdiag.runtime import wire
+from aist_selfdiag.runtime.config import Timing, fog_params, num, spacecraft_params, vec
+from aist_selfdiag.runtime.sim_node import SimNode, run_node
+from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag_msgs.msg import CalibrationResult, SimCommand
 
 MIN_SAMPLES_FOR_VARIANCE = 100

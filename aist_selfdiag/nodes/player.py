@@ -15,10 +15,10 @@ from geometry_msgs.msg import QuaternionStamped
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import Imu
 
-from aist_selfdiag import graph, wire
-from aist_selfdiag.bag_input import open_bag
-from aist_selfdiag.config import num
-from aist_selfdiag.sim_node import SimNode, run_node
+from aist_selfdiag.bag.input import open_bag
+from aist_selfdiag.runtime import graph, wire
+from aist_selfdiag.runtime.config import num
+from aist_selfdiag.runtime.sim_node import SimNode, run_node
 from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand, SimStatus
 
 BURST = 256  # messages published per slice of work between spins

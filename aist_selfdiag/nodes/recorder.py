@@ -20,10 +20,10 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from aist_selfdiag import graph
-from aist_selfdiag.bag_types import typestore
-from aist_selfdiag.config import num
-from aist_selfdiag.sim_node import SimNode, ros_class, run_node
+from aist_selfdiag.bag.types import typestore
+from aist_selfdiag.runtime import graph
+from aist_selfdiag.runtime.config import num
+from aist_selfdiag.runtime.sim_node import SimNode, ros_class, run_node
 
 STAMP = struct.Struct('<iI')
 PROGRESS_TOPIC = '/fog/imu'  # its stamps tell the dynamics how far the recorder has got

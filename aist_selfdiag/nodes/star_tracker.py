@@ -4,7 +4,7 @@ It measures each /truth/attitude sample (published at the tracker's rate). A sam
 valid solution (body rate, from the last two attitudes, above the tracker's limit) is still
 published, with the quaternion set to all zeros, so downstream nodes know the sample exists
 and is invalid. During a scenario's star-tracker dropout (parameter faults.events, see
-sensor_faults) every sample is such a "no solution" sample; the model still draws its
+plant.faults) every sample is such a "no solution" sample; the model still draws its
 noise, so the random stream is the same as without the dropout.
 """
 
@@ -14,12 +14,12 @@ import numpy as np
 from geometry_msgs.msg import QuaternionStamped
 from scipy.spatial.transform import Rotation
 
-from aist_selfdiag import wire
-from aist_selfdiag.config import Timing, seed_sequence, star_tracker_params
-from aist_selfdiag.sensor_faults import PARAM, StarTrackerFaults, from_param
-from aist_selfdiag.sim_node import SimNode, run_node
-from aist_selfdiag.stamps import from_msg
-from aist_selfdiag.star_tracker_model import StarTrackerModel
+from aist_selfdiag.plant.faults import PARAM, StarTrackerFaults, from_param
+from aist_selfdiag.plant.star_tracker import StarTrackerModel
+from aist_selfdiag.runtime import wire
+from aist_selfdiag.runtime.config import Timing, seed_sequence, star_tracker_params
+from aist_selfdiag.runtime.sim_node import SimNode, run_node
+from aist_selfdiag.runtime.stamps import from_msg
 
 STAR_TRACKER_STREAM = 2
 NO_SOLUTION = (0.0, 0.0, 0.0, 0.0)

@@ -1,0 +1,76 @@
+"""Orbit geometry shared by the plant and the on-board software: a Keplerian circular
+orbit, the gravity-gradient torque and the ECI-to-body rotation of a vector.
+
+Conventions: q = (x, y, z, w) is the orientation of the body in ECI (v_eci = R(q) v_body);
+SI units throughout.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+EARTH_MU = 3.986004418e14  # m^3/s^2
+
+
+EARTH_RADIUS = 6378137.0  # m, WGS-84 equatorial radius
+
+
+class CircularOrbit:
+    """Keplerian circular orbit; the argument of latitude is arg_lat0 + n t (t in s)."""
+
+    def __init__(
+        self, altitude_m: float, inclination_rad: float, raan_rad: float, arg_lat0_rad: float
+    ) -> None:
+        self.radius = EARTH_RADIUS + altitude_m  # m
+        self.mean_motion = math.sqrt(EARTH_MU / self.radius**3)  # rad/s
+        self.arg_lat0 = arg_lat0_rad
+        ci, si = math.cos(inclination_rad), math.sin(inclination_rad)
+        co, so = math.cos(raan_rad), math.sin(raan_rad)
+        # In-plane unit vectors: towards the ascending node, and 90 deg ahead of it.
+        self._p = np.array([co, so, 0.0])
+        self._q = np.array([-so * ci, co * ci, si])
+
+    def unit_position_eci(self, t: float) -> np.ndarray:
+        """Unit vector from the Earth's centre to the spacecraft in ECI at time t (s)."""
+        u = self.arg_lat0 + self.mean_motion * t
+        return math.cos(u) * self._p + math.sin(u) * self._q
+
+    def position_eci(self, t: float) -> np.ndarray:
+        """Position in ECI at time t (s), m."""
+        return self.radius * self.unit_position_eci(t)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix: skew(a) @ b = a x b (cheaper than np.cross for one 3-vector)."""
+    x, y, z = v.tolist()
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def gravity_gradient_torque(
+    inertia: np.ndarray, r_body_unit: np.ndarray, mean_motion: float
+) -> np.ndarray:
+    """Gravity-gradient torque 3 n^2 (r x J r), N m; r is the unit position in the body frame.
+
+    On a circular orbit mu / r^3 = n^2, so the mean motion n (rad/s) sets the magnitude.
+    """
+    r = np.asarray(r_body_unit, dtype=float)
+    return (3.0 * mean_motion**2) * (skew(r) @ (inertia @ r))
+
+
+def body_from_eci(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q)^T v for a quaternion (x, y, z, w), scaled by 1/|q|^2 so RK4 stage values need
+    no normalising: the rotation-matrix formula, cheaper than a Rotation object per stage."""
+    x, y, z, w = q.tolist()
+    s = 2.0 / (x * x + y * y + z * z + w * w)
+    xx, yy, zz = s * x * x, s * y * y, s * z * z
+    xy, xz, yz, wx, wy, wz = s * x * y, s * x * z, s * y * z, s * w * x, s * w * y, s * w * z
+    rt = np.array(
+        [
+            [1.0 - yy - zz, xy + wz, xz - wy],
+            [xy - wz, 1.0 - xx - zz, yz + wx],
+            [xz + wy, yz - wx, 1.0 - xx - yy],
+        ]
+    )
+    return rt @ v

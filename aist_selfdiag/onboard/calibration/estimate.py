@@ -1,0 +1,197 @@
+"""Calibration estimates and what both calibrators share: the CAL record, the linear
+(instrument-frame) and physical parameter forms, the star-tracker error covariance and the
+body rate from recent star-tracker attitudes.
+
+Conventions: times are integer nanoseconds (t_ns) or seconds (*_s); rates rad/s; angles rad;
+quaternions (x, y, z, w), body in ECI (v_eci = R(q) v_body).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from aist_selfdiag.common.geometry import (
+    boresight_frame,
+    sensitive_axes,
+)
+from aist_selfdiag.common.quaternion import qconj, qlog, qmul
+from aist_selfdiag.common.units import DEG_H
+
+DEFAULT_PRIOR_SIGMA = {
+    "scale_factor_error": 1e-2,  # 10,000 ppm
+    "bias_rad_s": 20.0 * DEG_H,  # 20 deg/h
+    "misalignment_rad": 1e-2,  # 10 mrad, about 34 arcmin
+}
+
+
+def _nan_to_none(x: np.ndarray) -> list | float | None:
+    """Nested list with non-finite values as None (valid JSON)."""
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim == 0:
+        return None if not math.isfinite(float(arr)) else float(arr)
+    return [_nan_to_none(v) for v in arr]
+
+
+@dataclass
+class CalibrationEstimate:
+    """One calibration result; reading = measurement_matrix @ w_body + bias_rad_s."""
+
+    method: str  # 'paper' | 'lsq' | 'identity'
+    samples: int  # gyro samples used
+    intervals: int  # paper: intervals used; lsq: star-tracker updates used
+    scale_factor_error: np.ndarray  # (3,) dk_i
+    scale_factor_k: np.ndarray  # (3,) K_i = 1 / (1 + dk_i)
+    bias_rad_s: np.ndarray  # (3,) rad/s
+    misalignment_rad: np.ndarray  # (3, 2) alpha_i, beta_i, rad
+    axes_body: np.ndarray  # (3, 3) rows e_i, body frame
+    measurement_matrix: np.ndarray  # (3, 3) diag(1 + dk) E
+    sigma_scale_factor_error: np.ndarray  # (3,) 1-sigma
+    sigma_bias_rad_s: np.ndarray  # (3,) 1-sigma, rad/s
+    sigma_misalignment_rad: np.ndarray  # (3, 2) 1-sigma, rad
+    skipped: dict[str, int] = field(default_factory=dict)  # reason -> samples/intervals
+
+    def to_dict(self, source: str = "live") -> dict:
+        """The CAL record of the design's report.json / calibration.json (NaN -> None)."""
+        return {
+            "method": self.method,
+            "source": source,
+            "samples": int(self.samples),
+            "intervals": int(self.intervals),
+            "scale_factor_error": _nan_to_none(self.scale_factor_error),
+            "scale_factor_K": _nan_to_none(self.scale_factor_k),
+            "bias_rad_s": _nan_to_none(self.bias_rad_s),
+            "misalignment_rad": _nan_to_none(self.misalignment_rad),
+            "axes_body": _nan_to_none(self.axes_body),
+            "measurement_matrix": _nan_to_none(self.measurement_matrix),
+            "sigma": {
+                "scale_factor_error": _nan_to_none(self.sigma_scale_factor_error),
+                "bias_rad_s": _nan_to_none(self.sigma_bias_rad_s),
+                "misalignment_rad": _nan_to_none(self.sigma_misalignment_rad),
+            },
+            "skipped": {k: int(v) for k, v in self.skipped.items()},
+        }
+
+    def correct(self, reading: np.ndarray) -> np.ndarray:
+        """Body rate G^-1 (reading - b), rad/s, for readings (3,) or (N, 3)."""
+        r = np.asarray(reading, dtype=float) - self.bias_rad_s
+        return np.linalg.solve(self.measurement_matrix, r.T).T
+
+
+def _estimate(
+    method: str, nominal_axes: np.ndarray, k: np.ndarray, b: np.ndarray, mis: np.ndarray,
+    sk: np.ndarray, sb: np.ndarray, smis: np.ndarray, samples: int, intervals: int,
+    skipped: dict[str, int],
+) -> CalibrationEstimate:
+    """CalibrationEstimate from parameters and their 1-sigma (axes from common.geometry)."""
+    k = np.asarray(k, dtype=float)
+    mis = np.asarray(mis, dtype=float).reshape(3, 2)
+    axes = sensitive_axes(nominal_axes, mis)
+    return CalibrationEstimate(
+        method=method, samples=int(samples), intervals=int(intervals),
+        scale_factor_error=k.copy(), scale_factor_k=1.0 / (1.0 + k),
+        bias_rad_s=np.asarray(b, dtype=float).copy(), misalignment_rad=mis.copy(),
+        axes_body=axes, measurement_matrix=(1.0 + k)[:, None] * axes,
+        sigma_scale_factor_error=np.asarray(sk, dtype=float).copy(),
+        sigma_bias_rad_s=np.asarray(sb, dtype=float).copy(),
+        sigma_misalignment_rad=np.asarray(smis, dtype=float).reshape(3, 2).copy(),
+        skipped=dict(skipped),
+    )
+
+
+def identity_estimate(nominal_axes: np.ndarray) -> CalibrationEstimate:
+    """The nominal triad (no errors, unknown sigma = NaN): the calibration before any is applied."""
+    e0 = np.asarray(nominal_axes, dtype=float)
+    nan3 = np.full(3, np.nan)
+    return _estimate("identity", e0, np.zeros(3), np.zeros(3), np.zeros((3, 2)), nan3, nan3,
+                     np.full((3, 2), np.nan), 0, 0, {})
+
+
+def star_tracker_covariance(
+    sigma_cross_rad: float, sigma_about_rad: float, boresight_body: np.ndarray
+) -> np.ndarray:
+    """Body-frame covariance (3, 3) of the star-tracker error rotation vector, rad^2."""
+    f = boresight_frame(boresight_body)
+    return f.T @ np.diag([sigma_cross_rad**2, sigma_cross_rad**2, sigma_about_rad**2]) @ f
+
+
+def inv3(m: np.ndarray) -> np.ndarray:
+    """Inverse of a 3x3 matrix by its adjugate (no pivoting: for well-conditioned m)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    c0, c1, c2 = e * i - f * h, f * g - d * i, d * h - e * g
+    r = 1.0 / (a * c0 + b * c1 + c * c2)
+    return np.array([[c0 * r, (c * h - b * i) * r, (b * f - c * e) * r],
+                     [c1 * r, (a * i - c * g) * r, (c * d - a * f) * r],
+                     [c2 * r, (b * g - a * h) * r, (a * e - b * d) * r]])
+
+
+def linear_to_physical(c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(dk (3,), misalignment (3, 2) rad, Jacobian (3, 3, 3)) from instrument-frame rows c.
+
+    c_i (row i of c) = C_i^T (1 + dk_i) e_i = (1 + dk_i)(cos b cos a, cos b sin a, sin b);
+    the Jacobian [channel, (dk, alpha, beta), c component] is that of this exact inverse.
+    """
+    c = np.asarray(c, dtype=float).reshape(3, 3)
+    r = np.linalg.norm(c, axis=1)
+    cx, cy, cz = c[:, 0], c[:, 1], c[:, 2]
+    beta = np.arcsin(cz / r)
+    alpha = np.arctan2(cy, cx)
+    jac = np.zeros((3, 3, 3))
+    jac[:, 0, :] = c / r[:, None]
+    rho2 = cx * cx + cy * cy
+    jac[:, 1, 0], jac[:, 1, 1] = -cy / rho2, cx / rho2
+    jac[:, 2, :] = -(cz / r**3)[:, None] * c / np.cos(beta)[:, None]
+    jac[:, 2, 2] += 1.0 / (r * np.cos(beta))
+    return r - 1.0, np.column_stack([alpha, beta]), jac
+
+
+def physical_to_linear(scale_factor_error: np.ndarray, misalignment_rad: np.ndarray) -> np.ndarray:
+    """Instrument-frame rows c (3, 3) of (1 + dk_i) e_i; see linear_to_physical."""
+    k = np.asarray(scale_factor_error, dtype=float)
+    m = np.asarray(misalignment_rad, dtype=float).reshape(3, 2)
+    ca, sa, cb, sb = np.cos(m[:, 0]), np.sin(m[:, 0]), np.cos(m[:, 1]), np.sin(m[:, 1])
+    return (1.0 + k)[:, None] * np.column_stack([cb * ca, cb * sa, sb])
+
+
+class AttitudeRate:
+    """Body rate from recent star-tracker attitudes: rotvec(q_a^-1 (x) q_b) / (t_b - t_a),
+    b the newest sample and a the latest one at least window_s before it (or the oldest
+    kept), rad/s in the body frame.
+
+    Its variance per axis u (unit, body) is 2 u^T R u / T^2 from the two end attitudes (R
+    their error covariance, T = t_b - t_a) plus (accel T / 2)^2 for the lag of the
+    window's centre behind its end at an angular acceleration accel_rad_s2.
+    """
+
+    def __init__(self, cov_st: np.ndarray, window_s: float = 1.0,
+                 accel_rad_s2: float = math.radians(0.1)) -> None:
+        self._r = np.asarray(cov_st, dtype=float)
+        self._window_ns = _s_to_ns(window_s)
+        self._accel = float(accel_rad_s2)
+        self._samples: deque[tuple[int, list[float]]] = deque()
+        self.rate = np.zeros(3)  # last rate computed (held while fewer than two samples)
+        self.span_s = 0.0
+
+    def add(self, t_ns: int, q: list[float]) -> None:
+        """A valid unit attitude (x, y, z, w) at t_ns (in stamp order)."""
+        self._samples.append((t_ns, q))
+        while len(self._samples) > 2 and self._samples[1][0] <= t_ns - self._window_ns:
+            self._samples.popleft()
+        if len(self._samples) >= 2:
+            (ta, qa), (tb, qb) = self._samples[0], self._samples[-1]
+            self.span_s = (tb - ta) * 1e-9
+            self.rate = np.array(qlog(qmul(qconj(qa), qb))) / self.span_s
+
+    def variance(self, axis: np.ndarray) -> float:
+        """Variance (rad/s)^2 of the rate along a unit body axis (large before two samples)."""
+        if self.span_s <= 0.0:
+            return math.radians(1.0) ** 2
+        u = np.asarray(axis, dtype=float)
+        return float(2.0 * u @ self._r @ u / self.span_s**2
+                     + (0.5 * self._accel * self.span_s) ** 2)
+
+
+def _s_to_ns(t_s: float) -> int:
+    return round(float(t_s) * 1e9)

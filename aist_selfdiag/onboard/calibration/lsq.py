@@ -1,0 +1,364 @@
+"""The streaming least-squares (Kalman-form) calibration of the twelve FOG parameters.
+
+Conventions: times are integer nanoseconds (t_ns) or seconds (*_s); rates rad/s; angles rad;
+quaternions (x, y, z, w), body in ECI (v_eci = R(q) v_body).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from aist_selfdiag.common.geometry import (
+    axis_partials,
+    sensitive_axes,
+)
+from aist_selfdiag.common.quaternion import check_quaternion, qconj, qexp, qlog, qmatrix, qmul
+from aist_selfdiag.onboard.calibration.estimate import (
+    DEFAULT_PRIOR_SIGMA,
+    AttitudeRate,
+    CalibrationEstimate,
+    _estimate,
+    inv3,
+    linear_to_physical,
+    star_tracker_covariance,
+)
+
+# LSQ parameter layout (12,): s_1..3, b_1..3, m_1..3, n_1..3 with c_i = (1 + s_i, m_i, n_i):
+# the coefficients of the design's linear model (to first order s = dk, m = alpha, n = beta).
+_S, _B, _M, _N = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+
+
+class LsqCalibrator:
+    """Streaming weighted least squares of the twelve parameters, in Kalman form.
+
+    A multiplicative-error attitude filter with calibration states (after Pittelkau). States:
+    the body-frame attitude error dtheta (true = estimate (x) exp(dtheta)) and the twelve
+    coefficients of the design's linear model,
+        reading_i = (1 + s_i) e0_i.w + m_i (de_i/dalpha)_0.w + n_i (de_i/dbeta)_0.w + b_i,
+    i.e. the rows of G in each instrument frame, c_i = C_i^T (1 + dk_i) e_i = (1 + s_i, m_i,
+    n_i); to first order s = dk, m = alpha, n = beta. The reading is exactly linear in them,
+    so what one turn reveals before the other parameters are known is never linearised about
+    a wrong value (with (dk, alpha, beta) as states, the X turns would fix dk_1 to
+    (1 + dk_1) cos(alpha_1) cos(beta_1) - 1, a bias of ~2 ppm). estimate() maps them exactly to
+    (dk, alpha, beta), the covariance by the Jacobian.
+
+    Each gyro sample propagates the attitude, q <- q (x) exp(w dt), w = G^-1 (reading - b),
+    and accumulates the error-state transition (the partials above at w) and the gyro angle
+    noise G^-1 diag(ARW^2 dt) G^-T. Each valid star-tracker sample updates with z =
+    rotvec(q^-1 (x) q_st) and its body-frame covariance, then folds the error estimate into
+    q and the parameters (reset). The covariance is propagated only at updates (and at
+    least every max_span_s). A star-tracker sample between two gyro stamps waits for the
+    next gyro sample, which is split at its time. The first valid one initialises q.
+
+    The bias is a random walk with the Gauss-Markov drive 2 sigma_bi^2 / tau (rad^2/s^3), so
+    the estimate tracks b(t). Priors: zero mean, 1-sigma DEFAULT_PRIOR_SIGMA unless given
+    (weak against the datasheet-class errors). The reported bias sigma is
+    sqrt(P_bb + sigma_bi^2): the uncertainty of the constant part of the bias, since the data
+    cannot tell the Gauss-Markov wander (stationary sigma_bi) from the constant.
+
+    exclude_channel(j) (a faulty FOG) stops using channel j's readings from then on: its
+    four parameters keep their last estimate and sigma (their covariance with everything
+    else is dropped, so no update moves them), and the propagation takes the body rate
+    along e0_j from the star tracker instead (AttitudeRate over reference_window_s), i.e.
+    row j of G becomes e0_j and reading j the reference rate along it; the gyro-noise
+    entry of channel j becomes that rate's variance times the update interval, so the
+    attitude about e0_j follows the star tracker and the healthy channels' parameters are
+    estimated as before (their readings still need the rate about e0_j through their
+    misalignment).
+    """
+
+    def __init__(
+        self,
+        nominal_axes: np.ndarray,
+        arw_rad_rt_s: np.ndarray,
+        bias_instability_rad_s: np.ndarray,
+        bias_correlation_time_s: float,
+        st_sigma_cross_rad: float,
+        st_sigma_about_rad: float,
+        st_boresight_body: np.ndarray,
+        prior_sigma: dict | None = None,
+        max_span_s: float = 1.0,
+        reference_window_s: float = 1.0,
+    ) -> None:
+        self.nominal_axes = np.asarray(nominal_axes, dtype=float)
+        self._arw2 = (np.asarray(arw_rad_rt_s, dtype=float) * np.ones(3)) ** 2
+        self._sig_bi = np.asarray(bias_instability_rad_s, dtype=float) * np.ones(3)
+        tau = float(bias_correlation_time_s)
+        self._q_bias = 2.0 * self._sig_bi**2 / tau if tau > 0.0 else np.zeros(3)
+        self._r_st = star_tracker_covariance(st_sigma_cross_rad, st_sigma_about_rad,
+                                             st_boresight_body)
+        unknown = set(prior_sigma or {}) - set(DEFAULT_PRIOR_SIGMA)
+        if unknown:
+            raise ValueError(f"unknown prior_sigma keys {sorted(unknown)}")
+        prior = dict(DEFAULT_PRIOR_SIGMA, **(prior_sigma or {}))
+        self.prior_sigma = prior
+        sig = np.concatenate([
+            np.full(3, prior["scale_factor_error"]), np.full(3, prior["bias_rad_s"]),
+            np.full(6, prior["misalignment_rad"]),
+        ])
+        self._P = np.zeros((15, 15))
+        self._P[3:, 3:] = np.diag(sig**2)
+        self._p = np.zeros(12)
+        self._max_span = float(max_span_s)
+        self._q0: list[float] | None = None  # attitude at the last covariance step (x, y, z, w)
+        self._t_ns: int | None = None  # time of the state
+        self._dq = [0.0, 0.0, 0.0, 1.0]  # rotation since _q0 (x, y, z, w)
+        self._r_dq = qmatrix(self._dq)
+        self._acc = np.zeros((9, 4))  # sum dt R(dq_k) [1, w_k] (flattened R)
+        self._span = 0.0  # s since the last covariance step
+        self._pending: deque[tuple[int, list[float]]] = deque()
+        self._p_diag = self._P.reshape(-1)[::16]  # view of the diagonal of P
+        self._phi = np.eye(15)
+        # Reading partials d reading_i / d p_c = mrow[0, c] + sum_j w_j mrow[1 + j, c], column
+        # c belonging to channel c mod 3 (constant: the model is linear in p).
+        e0 = sensitive_axes(self.nominal_axes, np.zeros((3, 2)))
+        da, db = axis_partials(self.nominal_axes, np.zeros((3, 2)))
+        self._mrow = np.zeros((4, 12))
+        self._mrow[0, _B] = 1.0
+        self._mrow[1:, _S], self._mrow[1:, _M], self._mrow[1:, _N] = e0.T, da.T, db.T
+        self._g0 = e0
+        self._lin = np.zeros((9, 12))  # G.ravel() = g0.ravel() + lin @ p
+        for i in range(3):
+            for part, rows in ((_S, e0), (_M, da), (_N, db)):
+                self._lin[3 * i:3 * i + 3, part.start + i] = rows[i]
+        self._col_channel = np.tile(np.arange(3), 4)
+        self._w4 = np.zeros((4, 3, 12))
+        self._w = self._w4.reshape(12, 12)  # view: rows 3 m + j
+        self.samples = 0
+        self.updates = 0
+        self.skipped: dict[str, int] = {}
+        self.excluded: tuple[int, ...] = ()  # channels whose readings are no longer used
+        self._ref = AttitudeRate(self._r_st, reference_window_s)
+        self._ref_reading = [0.0, 0.0, 0.0]  # e0_j . reference rate, per channel
+        self._t_update: int | None = None  # time of the last star-tracker update
+        self._ref_tau = 0.2  # s between the last two updates (bounded)
+        self._refresh()
+
+    def __setstate__(self, state: dict) -> None:
+        """Copies (copy.deepcopy) get their own views of P and W again."""
+        self.__dict__.update(state)
+        self._p_diag = self._P.reshape(-1)[::16]
+        self._w = self._w4.reshape(12, 12)
+
+    # --- parameter-dependent quantities ------------------------------------------------
+    def _refresh(self) -> None:
+        """G^-1, bias, transition partials W and gyro noise N for the current parameters."""
+        p = self._p
+        g = self._g0 + (self._lin @ p).reshape(3, 3)
+        b = p[_B].tolist()
+        arw2 = self._arw2
+        if self.excluded:  # see the class doc
+            arw2 = arw2.copy()
+            for j in self.excluded:
+                g[j] = self._g0[j]
+                b[j] = 0.0
+                arw2[j] = self._ref.variance(self._g0[j]) * self._ref_tau
+            self._ref_reading = (self._g0 @ self._ref.rate).tolist()
+        gi = inv3(g)
+        self._gi = gi.ravel().tolist()
+        self._b = b
+        # W[3 m + j, c] = -G^-1[j, c mod 3] mrow[m, c]: the transition block -G^-1 M_m.
+        np.multiply((-gi)[None, :, self._col_channel], self._mrow[:, None, :], out=self._w4)
+        for j in self.excluded:
+            self._w4[:, :, j::3] = 0.0
+        self._noise = (gi * arw2) @ gi.T  # rad^2/s per s of propagation
+
+    def _used(self, y: list) -> list:
+        """The reading with the excluded channels replaced by the reference rate."""
+        if not self.excluded:
+            return y
+        y = list(y)
+        for j in self.excluded:
+            y[j] = self._ref_reading[j]
+        return y
+
+    def exclude_channel(self, channel: int) -> None:
+        """From now on channel's (0-2) readings are not used and its parameters frozen."""
+        j = int(channel)
+        if j in self.excluded:
+            return
+        self._propagate()
+        idx = [3 + j, 6 + j, 9 + j, 12 + j]
+        P = self._P
+        block = P[np.ix_(idx, idx)].copy()
+        P[idx, :] = 0.0
+        P[:, idx] = 0.0
+        P[np.ix_(idx, idx)] = block
+        self.excluded = tuple(sorted(self.excluded + (j,)))
+        self._refresh()
+
+    @property
+    def reference_rate(self) -> np.ndarray:
+        """Body rate from the recent star-tracker attitudes (rad/s; zeros before two)."""
+        return self._ref.rate.copy()
+
+    def reference_variance(self, axis: np.ndarray) -> float:
+        """Variance of reference_rate along a unit body axis, (rad/s)^2."""
+        return self._ref.variance(axis)
+
+    def _skip(self, reason: str) -> None:
+        self.skipped[reason] = self.skipped.get(reason, 0) + 1
+
+    # --- propagation ---------------------------------------------------------------------
+    def _step(self, y: list, span: float) -> None:
+        """Propagates the attitude by span s with the reading y and accumulates the transition."""
+        gi, b = self._gi, self._b
+        d0, d1, d2 = y[0] - b[0], y[1] - b[1], y[2] - b[2]
+        w0 = gi[0] * d0 + gi[1] * d1 + gi[2] * d2
+        w1 = gi[3] * d0 + gi[4] * d1 + gi[5] * d2
+        w2 = gi[6] * d0 + gi[7] * d1 + gi[8] * d2
+        self._dq = qmul(self._dq, qexp(w0 * span, w1 * span, w2 * span))
+        self._r_dq = r = qmatrix(self._dq)
+        self._acc += np.outer(r, (span, w0 * span, w1 * span, w2 * span))
+        self._span += span
+
+    def _propagate(self) -> None:
+        """Applies the accumulated transition and noise to P and folds dq into the attitude."""
+        span = self._span
+        if span <= 0.0:
+            return
+        a = np.array(self._r_dq).reshape(3, 3).T  # attitude-error transition over the span
+        acc = self._acc.reshape(3, 3, 4)
+        phi = self._phi  # [[a, b], [0, I]]
+        phi[:3, :3] = a
+        phi[:3, 3:] = a @ (acc.transpose(0, 2, 1).reshape(3, 12) @ self._w)
+        mbar = a @ acc[:, :, 0]  # span x the mean transition of the gyro noise
+        P = self._P
+        self._p_diag[6:9] += self._q_bias * span
+        P[:] = phi @ P @ phi.T
+        P[:3, :3] += mbar @ self._noise @ mbar.T / span
+        self._q0 = qmul(self._q0, self._dq)
+        self._dq = [0.0, 0.0, 0.0, 1.0]
+        self._acc[:] = 0.0
+        self._span = 0.0
+
+    # --- measurement -----------------------------------------------------------------------
+    def _update(self, q: list[float]) -> None:
+        """Star-tracker update at the state time, then the reset of the error state."""
+        self._propagate()
+        z = qlog(qmul(qconj(self._q0), q))
+        P = self._P
+        k = P[:, :3] @ inv3(P[:3, :3] + self._r_st)  # gain (15, 3)
+        dx = k @ z
+        P -= k @ P[:3, :]
+        P[:] = 0.5 * (P + P.T)
+        x, y, zq, w = qmul(self._q0, qexp(*dx[:3].tolist()))
+        n = 1.0 / math.sqrt(x * x + y * y + zq * zq + w * w)
+        self._q0 = [x * n, y * n, zq * n, w * n]
+        self._p += dx[3:]
+        self._ref.add(self._t_ns, q)
+        if self._t_update is not None:
+            self._ref_tau = min(max((self._t_ns - self._t_update) * 1e-9, 1e-3), 1.0)
+        self._t_update = self._t_ns
+        self._refresh()
+        self.updates += 1
+
+    def _init(self, t_ns: int, q: list[float]) -> None:
+        self._q0 = list(q)
+        self._t_ns = t_ns
+        self._ref.add(t_ns, q)
+        self._t_update = t_ns
+        self._P[:3, :3] = self._r_st
+        self._P[:3, 3:] = 0.0
+        self._P[3:, :3] = 0.0
+
+    # --- public interface ------------------------------------------------------------------
+    def add_gyro(self, t_ns: int, reading: np.ndarray, dt_s: float) -> None:
+        """One gyro sample: readings (3,) rad/s, the means over (t_ns - dt_s, t_ns].
+
+        The attitude is propagated from the state time to t_ns with this reading (a gap
+        longer than 1.5 dt_s is bridged the same way and counted as 'gyro_gap').
+        """
+        t_ns = int(t_ns)
+        if self._t_ns is None:
+            self._skip("gyro_before_init")
+            return
+        y = reading.tolist() if isinstance(reading, np.ndarray) else [float(v) for v in reading]
+        y = self._used(y)
+        if not (math.isfinite(y[0]) and math.isfinite(y[1]) and math.isfinite(y[2])):
+            self._skip("gyro_bad_value")
+            return
+        if t_ns <= self._t_ns:
+            self._skip("gyro_out_of_order")
+            return
+        if t_ns - self._t_ns > 1.5e9 * dt_s:
+            self._skip("gyro_gap")
+        while self._pending and self._pending[0][0] <= t_ns:
+            t_st, q = self._pending.popleft()
+            if t_st > self._t_ns:
+                self._step(y, (t_st - self._t_ns) * 1e-9)
+                self._t_ns = t_st
+            self._update(q)
+            y = self._used(y)
+        if t_ns > self._t_ns:
+            self._step(y, (t_ns - self._t_ns) * 1e-9)
+            self._t_ns = t_ns
+        self.samples += 1
+        if self._span >= self._max_span:
+            self._propagate()
+
+    def add_star_tracker(self, t_ns: int, q: np.ndarray) -> None:
+        """One star-tracker sample (x, y, z, w); zero or non-unit ones are skipped and counted."""
+        t_ns = int(t_ns)
+        qn, reason = check_quaternion(q)
+        if qn is None:
+            self._skip(reason)
+            return
+        if self._t_ns is None:
+            self._init(t_ns, qn)
+            return
+        if t_ns < self._t_ns or (self._pending and t_ns < self._pending[-1][0]):
+            self._skip("st_out_of_order")
+        elif t_ns == self._t_ns:
+            self._update(qn)
+        else:
+            self._pending.append((t_ns, qn))
+
+    def estimate(self) -> CalibrationEstimate:
+        """Current estimate with 1-sigma (bias sigma includes the instability, see class doc)."""
+        p = self._p
+        c = np.column_stack([1.0 + p[_S], p[_M], p[_N]])
+        k, mis, jac = linear_to_physical(c)
+        sk, smis = np.empty(3), np.empty((3, 2))
+        for i in range(3):
+            idx = [3 + i, 9 + i, 12 + i]  # state indices of s_i, m_i, n_i
+            cov = jac[i] @ self._P[np.ix_(idx, idx)] @ jac[i].T
+            sd = np.sqrt(np.diag(cov))
+            sk[i], smis[i] = sd[0], sd[1:]
+        sb = np.sqrt(np.diag(self._P)[6:9] + self._sig_bi**2)
+        skipped = dict(self.skipped)
+        if self._pending:
+            skipped["st_pending"] = len(self._pending)
+        return _estimate("lsq", self.nominal_axes, k, p[_B], mis, sk, sb, smis, self.samples,
+                         self.updates, skipped)
+
+    @property
+    def attitude_covariance(self) -> np.ndarray:
+        """Covariance (3, 3) of the attitude error, rad^2, body frame, as last propagated."""
+        return self._P[:3, :3].copy()
+
+    @property
+    def attitude(self) -> np.ndarray | None:
+        """Current attitude estimate (x, y, z, w), body in ECI, or None before the first fix."""
+        if self._q0 is None:
+            return None
+        return np.array(qmul(self._q0, self._dq))
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+

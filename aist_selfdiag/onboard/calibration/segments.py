@@ -1,0 +1,115 @@
+"""Slew and hold intervals found in the gyro stream, for recordings without maneuver
+markers.
+
+Times are integer nanoseconds (t_ns) or seconds (*_s); rates rad/s, body frame.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from aist_selfdiag.common.quaternion import check_quaternion
+from aist_selfdiag.onboard.calibration.estimate import (
+    _s_to_ns,
+)
+
+# --- intervals from the data ----------------------------------------------------------------
+SegmentCallback = Callable[[str, float, float, np.ndarray], None]
+
+
+class SegmentDetector:
+    """Slew and hold intervals from the gyro stream, for recordings without maneuver markers.
+
+    Body rate from the nominal axes: w = E0^-1 reading. A slew opens when |w| exceeds
+    slew_threshold and closes when it falls below hysteresis x that; a hold opens below
+    quiet_threshold and closes above quiet_threshold / hysteresis. A slew must last
+    min_slew_s, a hold min_hold_s; a slew's axis is its mean rate direction (body). A gap of
+    valid star-tracker samples longer than max_st_gap_s closes the segment at the last valid
+    sample; nothing opens before the first valid one. on_open(kind, t0_s) is called when a
+    candidate opens, on_segment(kind, t0_s, t1_s, axis) when a segment closes and is kept
+    (PaperCalibrator.open_segment and add_segment fit them).
+    """
+
+    def __init__(
+        self,
+        nominal_axes: np.ndarray | None = None,
+        slew_threshold_rad_s: float = math.radians(0.1),
+        quiet_threshold_rad_s: float = math.radians(0.01),
+        min_slew_s: float = 20.0,
+        min_hold_s: float = 30.0,
+        max_st_gap_s: float = 2.0,
+        hysteresis: float = 0.5,
+        on_segment: SegmentCallback | None = None,
+        on_open: Callable[[str, float], None] | None = None,
+    ) -> None:
+        e0 = np.eye(3) if nominal_axes is None else np.asarray(nominal_axes, dtype=float)
+        self._e0_inv = np.linalg.inv(e0 / np.linalg.norm(e0, axis=1, keepdims=True))
+        self.slew_on, self.slew_off = slew_threshold_rad_s, hysteresis * slew_threshold_rad_s
+        self.quiet_in, self.quiet_out = quiet_threshold_rad_s, quiet_threshold_rad_s / hysteresis
+        self._min_ns = {"slew": _s_to_ns(min_slew_s), "hold": _s_to_ns(min_hold_s)}
+        self._gap_ns = _s_to_ns(max_st_gap_s)
+        self.on_segment, self.on_open = on_segment, on_open
+        self.segments: list[tuple[str, float, float, np.ndarray]] = []
+        self._kind: str | None = None  # open segment
+        self._t0 = 0
+        self._angle = np.zeros(3)
+        self._t_st: int | None = None  # last valid star-tracker sample
+        self._st_ok = False
+        self._t_gyro: int | None = None
+
+    def _open(self, kind: str, t0: int) -> None:
+        self._kind, self._t0, self._angle = kind, t0, np.zeros(3)
+        if self.on_open is not None:
+            self.on_open(kind, t0 * 1e-9)
+
+    def _close(self, t1: int) -> None:
+        kind, self._kind = self._kind, None
+        if kind is None or t1 - self._t0 < self._min_ns[kind]:
+            return
+        n = float(np.linalg.norm(self._angle))
+        axis = self._angle / n if kind == "slew" and n > 0.0 else np.zeros(3)
+        seg = (kind, self._t0 * 1e-9, t1 * 1e-9, axis)
+        self.segments.append(seg)
+        if self.on_segment is not None:
+            self.on_segment(*seg)
+
+    def add_gyro(self, t_ns: int, reading: np.ndarray, dt_s: float) -> None:
+        """One gyro sample (3,) rad/s over (t_ns - dt_s, t_ns]."""
+        t_ns = int(t_ns)
+        self._t_gyro = t_ns
+        if self._st_ok and t_ns - self._t_st > self._gap_ns:
+            self._st_ok = False
+            self._close(self._t_st)
+        w = self._e0_inv @ np.asarray(reading, dtype=float)
+        mag = float(np.linalg.norm(w))
+        t_start = t_ns - _s_to_ns(dt_s)
+        if self._kind == "slew":
+            if mag < self.slew_off:
+                self._close(t_ns)
+            else:
+                self._angle += w * dt_s
+        elif self._kind == "hold" and mag > self.quiet_out:
+            self._close(t_start)
+        if self._kind is None and self._st_ok:
+            t0 = max(t_start, self._t_st)
+            if mag > self.slew_on:
+                self._open("slew", t0)
+                self._angle += w * dt_s
+            elif mag < self.quiet_in:
+                self._open("hold", t0)
+
+    def add_star_tracker(self, t_ns: int, q: np.ndarray) -> None:
+        """One star-tracker sample; only its validity and time matter here."""
+        t_ns = int(t_ns)
+        if check_quaternion(q)[0] is None:
+            return
+        if self._st_ok and t_ns - self._t_st > self._gap_ns:
+            self._close(self._t_st)
+        self._t_st, self._st_ok = t_ns, True
+
+    def finish(self) -> None:
+        """Closes an open segment at the end of the data."""
+        if self._kind is not None and self._t_st is not None and self._t_gyro is not None:
+            self._close(min(self._t_gyro, self._t_st))

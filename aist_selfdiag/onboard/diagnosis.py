@@ -1,0 +1,166 @@
+"""Self-diagnosis of the gyro channels against the star tracker: OK / WARN / ERROR.
+
+For every maneuver segment (a hold or a slew) each channel's mismatch is the slope of
+the angle the (corrected) gyro integrates along its nominal axis minus the angle the
+star tracker saw about the same axis, fitted over every star-tracker sample of the
+segment; a fit uses all samples, so star-tracker noise averages out. A channel's level
+comes from its largest |mismatch| over the segments since the last reset, and from its
+noise compared with the datasheet: a robust sigma (median absolute second difference of
+the last noise_window samples), which slews and control-torque steps do not inflate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from aist_selfdiag.common.quaternion import qconj, qlog, qmul
+
+DEG = math.pi / 180.0
+OK, WARN, ERROR = 0, 1, 2
+LEVEL_NAMES = ('OK', 'WARN', 'ERROR')
+
+
+@dataclass(frozen=True)
+class DiagnosisThresholds:
+    """Where a channel stops being OK; rates in rad/s, noise as a ratio to the datasheet."""
+
+    mismatch_warn_rad_s: float = 3e-4 * DEG
+    mismatch_error_rad_s: float = 1.5e-3 * DEG
+    noise_warn_ratio: float = 1.5
+    noise_error_ratio: float = 3.0
+    min_segment_s: float = 20.0
+    noise_window: int = 600
+
+
+@dataclass
+class ChannelStatus:
+    """One channel's verdict and the values behind it."""
+
+    level: int
+    mismatch_rad_s: float          # largest |segment mismatch| since reset (signed)
+    last_mismatch_rad_s: float
+    noise_sigma_rad_s: float
+    segments: int
+    message: str = ''
+
+
+@dataclass
+class _Segment:
+    kind: str
+    t0_ns: int
+    q_anchor: list[float] | None = None  # inverse of the segment's first attitude
+    t_anchor_ns: int = 0
+    theta: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    sums: np.ndarray = field(default_factory=lambda: np.zeros((5, 3)))  # n, t, d, tt, td
+
+
+class ChannelMonitor:
+    """Streams corrected body rates and star-tracker attitudes; keeps per-channel verdicts."""
+
+    def __init__(self, nominal_axes: np.ndarray, datasheet_sigma_rad_s: np.ndarray,
+                 thresholds: DiagnosisThresholds | None = None):
+        self.e0 = np.asarray(nominal_axes, dtype=float)
+        self.sigma_ref = np.asarray(datasheet_sigma_rad_s, dtype=float)
+        self.th = thresholds or DiagnosisThresholds()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every segment (e.g. once a calibration has been applied)."""
+        self.worst = np.zeros(3)
+        self.last = np.zeros(3)
+        self.n_segments = 0
+        self.seg: _Segment | None = None
+        self._w1: np.ndarray | None = None
+        self._w2: np.ndarray | None = None
+        self._d2 = np.zeros((self.th.noise_window, 3))
+        self._dn = 0
+
+    def begin_segment(self, kind: str, t_ns: int) -> None:
+        """Close the running segment and open a new one at t_ns."""
+        self._close()
+        self.seg = _Segment(kind=kind, t0_ns=t_ns)
+
+    def add_gyro(self, t_ns: int, body_rate: np.ndarray, dt: float) -> None:
+        """One corrected body-rate sample (mean rate over (t - dt, t], rad/s)."""
+        w = self.e0 @ body_rate
+        if self._w2 is not None:
+            self._d2[self._dn % self.th.noise_window] = w - 2.0 * self._w1 + self._w2
+            self._dn += 1
+        self._w2, self._w1 = self._w1, w
+        if self.seg is not None and self.seg.q_anchor is not None:
+            self.seg.theta += w * dt
+
+    def add_star_tracker(self, t_ns: int, q: np.ndarray) -> None:
+        """One valid star-tracker attitude (x, y, z, w)."""
+        s = self.seg
+        if s is None:
+            return
+        q = [float(x) for x in q]
+        if s.q_anchor is None:
+            s.q_anchor, s.t_anchor_ns = qconj(q), t_ns
+            return
+        ref = self.e0 @ np.array(qlog(qmul(s.q_anchor, q)))
+        d = s.theta - ref
+        t = (t_ns - s.t_anchor_ns) * 1e-9
+        s.sums += np.array([np.ones(3), np.full(3, t), d, np.full(3, t * t), t * d])
+
+    def _close(self) -> None:
+        s = self.seg
+        self.seg = None
+        if s is None or s.sums[0, 0] < 3:
+            return
+        n, st, sd, stt, std = s.sums
+        span = st[0] / n[0]
+        if (stt[0] / n[0] - span * span) <= 0:
+            return
+        duration = np.sqrt(12.0 * (stt[0] / n[0] - span * span))
+        if duration < self.th.min_segment_s:
+            return
+        slope = (std - st * sd / n) / (stt - st * st / n)
+        self.last = slope
+        self.worst = np.where(np.abs(slope) > np.abs(self.worst), slope, self.worst)
+        self.n_segments += 1
+
+    def finish(self) -> None:
+        """Close the running segment (end of data)."""
+        self._close()
+
+    def noise_sigma(self) -> np.ndarray:
+        """White-noise sigma per channel, rad/s: 1.4826 MAD of second differences / sqrt(6)."""
+        n = min(self._dn, self.th.noise_window)
+        if n < 30:
+            return np.full(3, np.nan)
+        d2 = self._d2[:n]
+        return 1.4826 * np.median(np.abs(d2), axis=0) / math.sqrt(6.0)
+
+    def status(self) -> list[ChannelStatus]:
+        """Per-channel verdicts from what has been seen since the last reset."""
+        sigma = self.noise_sigma()
+        out = []
+        for i in range(3):
+            m = abs(self.worst[i])
+            ratio = sigma[i] / self.sigma_ref[i] if self.sigma_ref[i] > 0 else 0.0
+            level, why = OK, []
+            if m >= self.th.mismatch_error_rad_s:
+                level, why = ERROR, why + ['mismatch']
+            elif m >= self.th.mismatch_warn_rad_s:
+                level, why = WARN, why + ['mismatch']
+            if np.isfinite(ratio) and ratio >= self.th.noise_error_ratio:
+                level, why = ERROR, why + ['noise']
+            elif np.isfinite(ratio) and ratio >= self.th.noise_warn_ratio:
+                level, why = max(level, WARN), why + ['noise']
+            msg = 'within limits' if level == OK else ' and '.join(why) + ' above limit'
+            out.append(ChannelStatus(level=level, mismatch_rad_s=float(self.worst[i]),
+                                     last_mismatch_rad_s=float(self.last[i]),
+                                     noise_sigma_rad_s=float(sigma[i]),
+                                     segments=self.n_segments, message=msg))
+        return out
+
+    def worst_channel(self) -> int | None:
+        """The channel with the largest |mismatch|; None before any segment closed."""
+        if self.n_segments == 0:
+            return None
+        return int(np.argmax(np.abs(self.worst)))

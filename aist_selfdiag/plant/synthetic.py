@@ -1,0 +1,211 @@
+"""Kinematic test data: FOG readings and star-tracker attitudes along eigenaxis turns.
+
+No dynamics: the body rests, then follows a plan of rate- and acceleration-limited
+eigenaxis turns (common.slew.SlewProfile) separated by dwells, so the true attitude and
+mean rates are known in closed form. Readings follow the project's FOG error model
+(plant.fog.FogModel, same random stream, vectorised) and star-tracker samples its noise
+model (q_true (x) exp(eps), eps in the body frame); invalid samples are all-zero quaternions.
+Times are integer nanoseconds from t = 0; rates rad/s; quaternions (x, y, z, w), body in ECI.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+from scipy.signal import lfilter
+from scipy.spatial.transform import Rotation
+
+from aist_selfdiag.common.geometry import boresight_frame, sensitive_axes
+from aist_selfdiag.common.slew import SlewProfile
+from aist_selfdiag.plant.fog import FogModel, FogParams
+from aist_selfdiag.plant.star_tracker import StarTrackerParams
+
+# One turn of a plan: (axis (3,) body, angle deg, cruise rate deg/s, accel deg/s^2, dwell s).
+PlanItem = tuple[Sequence[float], float, float, float, float]
+
+
+def out_and_back_plan(
+    angle_deg: float = 20.0,
+    rate_deg_s: float = 1.0,
+    accel_deg_s2: float = 0.5,
+    dwell_s: float = 5.0,
+    axes: Sequence[Sequence[float]] = (np.eye(3)[0], np.eye(3)[1], np.eye(3)[2]),
+) -> list[PlanItem]:
+    """Turns out by angle_deg and back about each axis in turn, each followed by a dwell."""
+    plan: list[PlanItem] = []
+    for axis in axes:
+        for sign in (1.0, -1.0):
+            plan.append((tuple(axis), sign * angle_deg, rate_deg_s, accel_deg_s2, dwell_s))
+    return plan
+
+
+def build_profiles(
+    plan: Sequence[PlanItem], hold0_s: float, q0: np.ndarray | None = None
+) -> tuple[list[SlewProfile], list[tuple[str, float, float, np.ndarray]], float]:
+    """Slew profiles, the segment list (kind, t0 s, t1 s, axis) and the plan's end time (s)."""
+    q = np.array([0.0, 0.0, 0.0, 1.0]) if q0 is None else np.asarray(q0, dtype=float)
+    t = float(hold0_s)
+    profiles: list[SlewProfile] = []
+    segments: list[tuple[str, float, float, np.ndarray]] = [("hold", 0.0, t, np.zeros(3))]
+    for axis, angle_deg, rate_deg_s, accel_deg_s2, dwell_s in plan:
+        prof = SlewProfile(
+            q, np.asarray(axis, dtype=float), math.radians(angle_deg),
+            math.radians(rate_deg_s), math.radians(accel_deg_s2), t,
+        )
+        profiles.append(prof)
+        segments.append(("slew", prof.t_start, prof.t_end, prof.axis * np.sign(prof.angle)))
+        segments.append(("hold", prof.t_end, prof.t_end + float(dwell_s), np.zeros(3)))
+        q, t = prof.q_end, prof.t_end + float(dwell_s)
+    return profiles, segments, t
+
+
+def profile_angle_rate(prof: SlewProfile, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed turn angle (rad) and rate (rad/s) of a trapezoidal slew at times t (s), vectorised.
+
+    Zero before the slew, the full angle after it (the same profile as SlewProfile).
+    """
+    mag, rate, accel = abs(prof.angle), prof.rate, prof.accel
+    if mag == 0.0:
+        return np.zeros_like(t), np.zeros_like(t)
+    if mag >= rate * rate / accel:
+        t_acc, peak = rate / accel, rate
+    else:
+        t_acc = math.sqrt(mag / accel)
+        peak = accel * t_acc
+    tau = np.clip(t - prof.t_start, 0.0, prof.duration)
+    rem = prof.duration - tau
+    t_cr_end = prof.duration - t_acc
+    theta = np.where(
+        tau < t_acc, 0.5 * accel * tau * tau,
+        np.where(tau < t_cr_end, 0.5 * peak * t_acc + peak * (tau - t_acc),
+                 mag - 0.5 * accel * rem * rem),
+    )
+    w = np.where(tau < t_acc, accel * tau, np.where(tau < t_cr_end, peak, accel * rem))
+    inside = (t >= prof.t_start) & (t < prof.t_end)
+    sign = 1.0 if prof.angle >= 0.0 else -1.0
+    return sign * theta, sign * np.where(inside, w, 0.0)
+
+
+def _kinematics(
+    profiles: list[SlewProfile], q0: np.ndarray, t: np.ndarray
+) -> tuple[Rotation, np.ndarray, np.ndarray]:
+    """(attitude at t, instantaneous body rate (N, 3), cumulative body angle vector (N, 3))."""
+    rot = Rotation.from_quat(np.tile(q0, (len(t), 1)))
+    rate = np.zeros((len(t), 3))
+    angle = np.zeros((len(t), 3))
+    for prof in profiles:
+        theta, w = profile_angle_rate(prof, t)
+        rot = rot * Rotation.from_rotvec(theta[:, None] * prof.axis)
+        rate += w[:, None] * prof.axis
+        angle += theta[:, None] * prof.axis
+    return rot, rate, angle
+
+
+def fog_readings(
+    fog: FogParams, rng: np.random.Generator, omega_mean: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Readings (N, 3) rad/s and total bias (N, 3), drawn as N calls of FogModel.sample would."""
+    model = FogModel(fog, rng)  # draws the stationary start of the Gauss-Markov bias
+    n = len(omega_mean)
+    z = rng.standard_normal((n, 6))
+    const = np.asarray(fog.bias_rad_s, dtype=float)
+    gm0 = model.bias_now - const
+    sigma = np.asarray(fog.bias_instability_rad_s, dtype=float) * np.ones(3)
+    tau = float(fog.bias_correlation_time_s)
+    if tau > 0.0 and bool(np.any(sigma > 0.0)):
+        phi = math.exp(-dt / tau)
+        drive = sigma * math.sqrt(1.0 - phi * phi) * z[:, :3]
+        gm = lfilter([1.0], [1.0, -phi], drive, axis=0, zi=(phi * gm0)[None, :])[0]
+    else:
+        gm = np.zeros((n, 3))
+    arw = np.asarray(fog.arw_rad_rt_s, dtype=float) * np.ones(3)
+    noise = arw * z[:, 3:] / math.sqrt(dt)
+    bias = const + gm
+    return omega_mean @ model.matrix.T + bias + noise, bias
+
+
+def synthetic_run(
+    seed: int,
+    fog: FogParams,
+    st: StarTrackerParams,
+    gyro_hz: float = 10.0,
+    st_hz: float = 5.0,
+    plan: Sequence[PlanItem] = (),
+    hold0_s: float = 30.0,
+    q0: np.ndarray | None = None,
+) -> dict:
+    """Readings and star-tracker samples for a rest of hold0_s then the plan's turns.
+
+    Gyro sample k (k = 1..N) at t_k = k / gyro_hz is the mean over (t_{k-1}, t_k]; star
+    tracker samples at m / st_hz (m = 0..M-1), invalid (all zeros) above st.max_rate_rad_s.
+    Keys: t_gyro_ns, dt_s, readings, omega_mean, bias_true, t_st_ns, q_st, q_true, st_valid,
+    segments [(kind, t0 s, t1 s, axis)], truth {scale_factor_error, bias_rad_s,
+    misalignment_rad, axes_body, measurement_matrix}, duration_s.
+    """
+    q0 = np.array([0.0, 0.0, 0.0, 1.0]) if q0 is None else np.asarray(q0, dtype=float)
+    profiles, segments, t_end = build_profiles(plan, hold0_s, q0)
+    fog_ss, st_ss = np.random.SeedSequence(seed).spawn(2)
+    dt_ns = round(1e9 / gyro_hz)
+    st_ns = round(1e9 / st_hz)
+    n = int(t_end * 1e9 // dt_ns)
+    t_gyro_ns = np.arange(1, n + 1, dtype=np.int64) * dt_ns
+    dt = dt_ns * 1e-9
+    t_edges = np.arange(0, n + 1, dtype=np.int64) * dt_ns * 1e-9
+    _, _, angle = _kinematics(profiles, q0, t_edges)
+    omega_mean = np.diff(angle, axis=0) / dt
+    readings, bias = fog_readings(fog, np.random.default_rng(fog_ss), omega_mean, dt)
+
+    m = int(t_end * 1e9 // st_ns) + 1
+    t_st_ns = np.arange(m, dtype=np.int64) * st_ns
+    rot_true, rate, _ = _kinematics(profiles, q0, t_st_ns * 1e-9)
+    sig = np.array([st.sigma_cross_rad, st.sigma_cross_rad, st.sigma_about_rad])
+    noise_map = boresight_frame(st.boresight_body).T * sig
+    z = np.random.default_rng(st_ss).standard_normal((m, 3))
+    q_st = (rot_true * Rotation.from_rotvec(z @ noise_map.T)).as_quat(canonical=True)
+    valid = np.linalg.norm(rate, axis=1) <= st.max_rate_rad_s
+    q_st[~valid] = 0.0
+
+    e = sensitive_axes(fog.nominal_axes, fog.misalignment_rad)
+    k = np.asarray(fog.scale_factor_error, dtype=float)
+    truth = {
+        "scale_factor_error": k.copy(),
+        "bias_rad_s": np.asarray(fog.bias_rad_s, dtype=float).copy(),
+        "misalignment_rad": np.asarray(fog.misalignment_rad, dtype=float).reshape(3, 2).copy(),
+        "axes_body": e,
+        "measurement_matrix": (1.0 + k)[:, None] * e,
+    }
+    return {
+        "t_gyro_ns": t_gyro_ns, "dt_s": dt, "readings": readings, "omega_mean": omega_mean,
+        "bias_true": bias, "t_st_ns": t_st_ns, "q_st": q_st, "q_true": rot_true.as_quat(),
+        "st_valid": valid, "segments": segments, "truth": truth, "duration_s": t_end,
+    }
+
+
+def interleave(run: dict) -> Iterator[tuple]:
+    """The run's samples in time order, a gyro sample before a star-tracker one on a tie.
+
+    Yields ('gyro', t_ns, reading (3,), dt_s) and ('st', t_ns, q (4,)).
+    """
+    tg, ts = run["t_gyro_ns"], run["t_st_ns"]
+    keys = np.concatenate([tg * 2, ts * 2 + 1])
+    order = np.argsort(keys, kind="stable")
+    readings, q_st, dt = run["readings"], run["q_st"], run["dt_s"]
+    ng = len(tg)
+    for j in order.tolist():
+        if j < ng:
+            yield "gyro", int(tg[j]), readings[j], dt
+        else:
+            yield "st", int(ts[j - ng]), q_st[j - ng]
+
+
+def feed(run: dict, *consumers) -> None:
+    """Passes the run's samples in time order to each consumer (add_gyro, add_star_tracker)."""
+    for item in interleave(run):
+        if item[0] == "gyro":
+            for c in consumers:
+                c.add_gyro(item[1], item[2], item[3])
+        else:
+            for c in consumers:
+                c.add_star_tracker(item[1], item[2])

@@ -1,0 +1,84 @@
+"""The report of a finished live run, built in its own process.
+
+The orchestrator holds a ROS node and its DDS participant; reading the bag, building the
+report and drawing the figures after the nodes have stopped would add their memory on
+top of that. It writes the run's context to ``OUT/logs/run_context.json`` and starts
+
+    python -m aist_selfdiag.report.job OUT
+
+which writes ``report.json``, the figures and ``report.md`` and prints the result table.
+Exit 0 on success; 1 with one line on stderr if the report cannot be built.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+CONTEXT = Path('logs') / 'run_context.json'
+
+
+def write_context(out: Path, context: dict[str, Any]) -> Path:
+    """Store what the report needs besides the bag: params, scenario, counts, phases."""
+    path = out / CONTEXT
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(context, indent=1))
+    return path
+
+
+def own_usage(cpu0: float) -> dict[str, float]:
+    """CPU seconds since cpu0 and peak RSS (MB) of this process."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return {'cpu_s': ru.ru_utime + ru.ru_stime - cpu0, 'max_rss_mb': ru.ru_maxrss / 1024.0}
+
+
+def build_outputs(out: Path) -> None:
+    """report.json, figures/, report.md and the table, from the bag and the run context."""
+    from aist_selfdiag.report.figures import make_figures
+    from aist_selfdiag.report.run_report import (
+        build_report,
+        markdown,
+        print_table,
+        public,
+    )
+    from aist_selfdiag.runtime.config import num
+    from aist_selfdiag.runtime.scenario import load_scenario
+
+    cpu0 = time.process_time()
+    ctx = json.loads((out / CONTEXT).read_text())
+    params = ctx['params']
+    scenario = load_scenario(ctx['scenario'], num(params, 'controller.default_rate_deg_s'))
+    report = build_report(out / 'bag', params, scenario, wall_time_s=ctx['wall_time_s'],
+                          counts=ctx['counts'], phases=ctx['phases'],
+                          verdicts=ctx['verdicts'])
+    report['processes'] = {**ctx['processes'], 'report': own_usage(cpu0)}
+    (out / 'report.json').write_text(json.dumps(public(report), indent=2))
+    figures = make_figures(report, out / 'figures')
+    (out / 'report.md').write_text(markdown(report, figures, out))
+    report['processes']['report'] = own_usage(cpu0)
+    (out / 'report.json').write_text(json.dumps(public(report), indent=2))
+    print_table(report, out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print('usage: python -m aist_selfdiag.report.job OUT', file=sys.stderr)
+        return 2
+    try:
+        build_outputs(Path(args[0]))
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # noqa: BLE001 - one line, the run's outputs stay as they are
+        text = str(exc).splitlines()[0] if str(exc) else ''
+        print(f'report: {type(exc).__name__}: {text}', file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,138 @@
+"""Benchmarks: simulated s, wall s, real-time factor, messages/s, CPU and peak RSS per node.
+
+Each scenario runs several times in a row (the machine is shared and noisy); the table
+quotes medians. Nothing here is a test: it prints figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+RUN_ALL = Path(__file__).resolve().parents[2] / 'scripts' / 'run_all.py'
+
+
+def run_once(scenario: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    """One live run; the figures bench reports, from its report.json."""
+    proc = subprocess.run([sys.executable, str(RUN_ALL), '--scenario', scenario, '--seed',
+                           str(seed), '--out', str(out), '--no-progress', *extra],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f'{scenario}: {proc.stderr.strip().splitlines()[-1:]}')
+    r = json.loads((out / 'report.json').read_text())
+    msgs = sum(r['messages'].values())
+    return {
+        'sim_s': r['sim_time_s'], 'wall_s': r['wall_time_s'],
+        'rtf': r['real_time_factor'], 'messages': msgs,
+        'messages_per_s': msgs / r['wall_time_s'],
+        'processes': r.get('processes', {}),
+    }
+
+
+def replay_once(bag: Path, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    """One replay of a bag; its figures, from calibration.json."""
+    proc = subprocess.run([sys.executable, str(RUN_ALL), '--replay', str(bag), '--out',
+                           str(out), '--no-progress', *extra], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f'replay: {proc.stderr.strip().splitlines()[-1:]}')
+    doc = json.loads((out / 'calibration.json').read_text())
+    msgs = sum(doc['bag']['samples'].values())
+    span = doc['real_time_factor'] * doc['wall_time_s']
+    return {'sim_s': span, 'wall_s': doc['wall_time_s'], 'rtf': doc['real_time_factor'],
+            'messages': msgs, 'messages_per_s': msgs / doc['wall_time_s'],
+            'processes': doc.get('processes', {})}
+
+
+def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians over runs, per quantity and per node."""
+    med = {k: statistics.median(r[k] for r in runs)
+           for k in ('sim_s', 'wall_s', 'rtf', 'messages', 'messages_per_s')}
+    nodes = sorted({n for r in runs for n in r['processes']})
+    med['nodes'] = {}
+    for n in nodes:
+        per = [r['processes'][n] for r in runs if r['processes'].get(n)]
+        med['nodes'][n] = {q: statistics.median(p[q] for p in per)
+                           for q in ('cpu_s', 'max_rss_mb')}
+        if all('start_cpu_s' in p for p in per):
+            med['nodes'][n]['loop_cpu_s'] = statistics.median(p['cpu_s'] - p['start_cpu_s']
+                                                              for p in per)
+    med['loop_cpu_s'] = sum(v.get('loop_cpu_s', 0.0) for v in med['nodes'].values())
+    med['runs'] = len(runs)
+    med['rtf_all'] = [r['rtf'] for r in runs]
+    return med
+
+
+def table(name: str, s: dict[str, Any]) -> str:
+    lines = [f"{name}: median of {s['runs']} runs — {s['sim_s']:.0f} sim s in "
+             f"{s['wall_s']:.1f} wall s, real-time factor {s['rtf']:.0f}x "
+             f"(runs: {', '.join(f'{x:.0f}' for x in s['rtf_all'])}), "
+             f"{s['messages_per_s']:.0f} recorded messages/s",
+             f"  {'process':<22}{'CPU s':>9}{'of it start-up':>16}"
+             f"{'loop CPU s per 1000 sim s':>27}{'peak RSS MB':>13}"]
+    for n, v in s['nodes'].items():
+        loop = v.get('loop_cpu_s')
+        start = f"{v['cpu_s'] - loop:16.1f}" if loop is not None else f"{'-':>16}"
+        per = f'{loop / s["sim_s"] * 1000:27.2f}' if loop is not None else f"{'-':>27}"
+        lines.append(f"  {n:<22}{v['cpu_s']:9.1f}{start}{per}{v['max_rss_mb']:13.0f}")
+    if s['loop_cpu_s']:
+        lines.append(f"  {'all nodes':<22}{'':>25}"
+                     f"{s['loop_cpu_s'] / s['sim_s'] * 1000:27.2f}")
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog='bench.py', description=__doc__)
+    ap.add_argument('--scenarios', default='quick,paper', help='comma-separated')
+    ap.add_argument('--runs', type=int, default=3)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--json', type=Path, default=None, help='also write the figures here')
+    ap.add_argument('--replay', action='store_true',
+                    help='replay the paper scenario\'s bag (recorded first unless --bag)')
+    ap.add_argument('--bag', type=Path, default=None, help='with --replay: the bag to replay')
+    ap.add_argument('--single-process', action='store_true',
+                    help='run the nodes in one process (run_all.py --single-process)')
+    args = ap.parse_args(argv)
+    extra = ('--single-process',) if args.single_process else ()
+    mode = ' (single process)' if args.single_process else ''
+    results: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix='aist_bench_') as tmp:
+        if args.replay:
+            bag = args.bag
+            if bag is None:
+                print('recording the paper scenario for the replay ...', file=sys.stderr)
+                run_once('paper', args.seed, Path(tmp) / 'paper_for_replay')
+                bag = Path(tmp) / 'paper_for_replay' / 'bag'
+            runs = []
+            for i in range(args.runs):
+                runs.append(replay_once(bag, Path(tmp) / f'replay{i}', extra))
+                print(f'replay run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
+            results['replay'] = summarise(runs)
+            print(table(f'replay of {bag}{mode}', results['replay']), flush=True)
+            args.scenarios = ''
+        for name in filter(None, args.scenarios.split(',')):
+            runs = []
+            for i in range(args.runs):
+                runs.append(run_once(name, args.seed, Path(tmp) / f'{name}{i}', extra))
+                print(f'{name} run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
+            results[name] = summarise(runs)
+            print(table(name + mode, results[name]), flush=True)
+    if len(results) >= 2:
+        names = list(results)
+        a, b = results[names[0]], results[names[-1]]
+        print(f'\ngrowth with length, {names[0]} -> {names[-1]} '
+              '(per 1000 sim s; linear growth gives a ratio of 1):')
+        for what in ('wall_s', 'loop_cpu_s'):
+            if a.get(what) and b.get(what):
+                pa, pb = a[what] / a['sim_s'] * 1000, b[what] / b['sim_s'] * 1000
+                label = 'wall s' if what == 'wall_s' else 'node CPU s (loop)'
+                print(f'  {label:<20}{pa:8.2f} {pb:8.2f}   ratio {pb / pa:.2f}')
+    print(json.dumps(results, indent=2))
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0

@@ -1,0 +1,650 @@
+"""The orchestrator: starts the graph, sequences it, and reports.
+
+It holds no model. Live, it starts every node in its own process on a private DDS domain,
+waits until each node says its topics are matched, then for each scenario phase sends the
+maneuver plan and lets the simulation run up to the phase's end; at the end it checks that
+the bag holds every message the nodes published, stops the nodes and writes the report.
+In replay it checks the bag, starts the player and the calibrator alone, lets the player
+run to the end of the bag and writes calibration.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from aist_selfdiag.runtime import graph
+from aist_selfdiag.runtime.config import (
+    DEG,
+    ConfigError,
+    Timing,
+    fog_params,
+    load_params,
+    num,
+    write_params_file,
+)
+from aist_selfdiag.runtime.processes import DomainLease, NodeProcess, wait_all
+from aist_selfdiag.runtime.scenario import Scenario, load_scenario, resolve_axis
+from aist_selfdiag.runtime.stamps import from_msg
+from aist_selfdiag.runtime.validation import validate_params
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+STARTUP_TIMEOUT_S = 60.0
+
+
+class RunFailed(Exception):
+    """The run cannot go on (a node died, a deadline passed); the message says which."""
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM arrived."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.exit_code = 128 + signum
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(
+        prog='run_all.py',
+        description='Simulate AIST-2D attitude motion as a ROS 2 graph and record it, or '
+                    'replay a recorded bag through the calibrator.')
+    ap.add_argument('--scenario', default='paper',
+                    help='packaged scenario (paper, quick) or a scenario YAML file')
+    ap.add_argument('--seed', type=int, default=None, help='master seed (default: params)')
+    ap.add_argument('--out', type=Path, default=None,
+                    help='output directory (default: runs/<UTC timestamp>)')
+    ap.add_argument('--params', type=Path, default=None,
+                    help='parameters file overlaid on the defaults (ROS params format)')
+    ap.add_argument('--replay', type=Path, default=None, metavar='BAG',
+                    help='replay a bag (directory or .mcap) through the calibrator alone')
+    ap.add_argument('--imu-topic', default='/fog/imu',
+                    help='replay: the gyro topic (sensor_msgs/Imu, readings along each '
+                         "FOG's axis)")
+    ap.add_argument('--attitude-topic', default='/star_tracker/attitude',
+                    help='replay: the star-tracker topic (geometry_msgs/QuaternionStamped)')
+    ap.add_argument('--domain-id', type=int, default=None,
+                    help='ROS_DOMAIN_ID to use (default: a free one)')
+    ap.add_argument('--single-process', action='store_true',
+                    help='run every node in one process (same topics, bag and results)')
+    ap.add_argument('--no-progress', action='store_true', help='no progress display')
+    return ap.parse_args(argv)
+
+
+def default_out() -> Path:
+    return Path('runs') / datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')
+
+
+class GraphSession:
+    """The processes of one run, the orchestrator's own ROS node, and the commands."""
+
+    def __init__(self, params: dict[str, Any], out: Path, nodes: tuple[str, ...],
+                 single_process: bool = False):
+        self.params = params
+        self.out = out
+        self.nodes = nodes
+        self.single_process = single_process
+        self.procs: list[NodeProcess] = []
+        self.reports: dict[str, dict[str, int]] = {}
+        self.ready: set[str] = set()
+        self.status: dict[str, Any] = {}
+        self.acks: dict[tuple[str, int], Any] = {}
+        self.diagnostics: dict[int, Any] = {}
+        self.results: list[Any] = []
+        self.progress_time = 0.0
+        self.progress_node = 'dynamics'
+        self.last_progress_wall = time.monotonic()
+        self.seq = 0
+        self.node = None
+        self.stopping = False
+        self._rss_sampled = 0.0
+
+    def start(self, lease: DomainLease, extra: dict[str, Any]) -> None:
+        import rclpy
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / 'logs').mkdir(exist_ok=True)
+        p = dict(self.params)
+        p.update(extra)
+        p['use_sim_time'] = True
+        p['graph.nodes'] = list(self.nodes)
+        params_file = self.out / 'params.yaml'
+        write_params_file(p, params_file)
+        env = lease.env()
+        if self.single_process:
+            self.procs.append(NodeProcess('graph', params_file, self.out / 'logs', env,
+                                          composed=self.nodes))
+        else:
+            for name in self.nodes:
+                self.procs.append(NodeProcess(name, params_file, self.out / 'logs', env))
+        os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID',
+                                                'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                                'RMW_IMPLEMENTATION')})
+        rclpy.init(args=['--ros-args', '--disable-stdout-logs'])
+        self._make_node()
+
+    def _make_node(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        from aist_selfdiag_msgs.msg import (
+            CalibrationResult,
+            ManeuverPlan,
+            NodeReport,
+            SimCommand,
+            SimStatus,
+        )
+
+        self.node = Node('orchestrator')
+        self.cmd_pub = self.node.create_publisher(SimCommand, graph.COMMAND_TOPIC,
+                                                  graph.CONTROL_QOS)
+        self.plan_pub = self.node.create_publisher(ManeuverPlan, '/maneuver/plan',
+                                                   graph.DATA_QOS)
+        self.node.create_subscription(SimStatus, graph.STATUS_TOPIC, self._on_status,
+                                      graph.CONTROL_QOS)
+        self.node.create_subscription(NodeReport, graph.REPORT_TOPIC, self._on_report,
+                                      graph.CONTROL_QOS)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                      graph.DATA_QOS)
+        self.node.create_subscription(CalibrationResult, '/calibration/result',
+                                      self.results.append, graph.DATA_QOS)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+
+    def _on_diagnostics(self, msg) -> None:
+        self.diagnostics[from_msg(msg.header.stamp)] = msg
+
+    def _on_status(self, msg) -> None:
+        self.status[msg.node] = msg
+        if msg.state in ('synced', 'applied', 'finished'):
+            self.acks[(msg.node, msg.seq)] = msg
+        if msg.node == self.progress_node:
+            self.progress_time = msg.sim_time
+            self.last_progress_wall = time.monotonic()
+
+    def _on_report(self, msg) -> None:
+        if msg.state == 'ready':
+            self.ready.add(msg.node)
+        else:
+            self.reports[msg.node] = dict(zip(msg.topics, msg.counts))
+
+    def spin(self, seconds: float = 0.05) -> None:
+        self.executor.spin_once(timeout_sec=seconds)
+        self.check_children()
+        now = time.monotonic()
+        if now - self._rss_sampled > 1.0:
+            self._rss_sampled = now
+            for p in self.procs:
+                p.sample_peak_rss()
+
+    def check_children(self) -> None:
+        for p in self.procs:
+            code = p.poll()
+            if code is not None and not self.stopping:
+                detail = p.last_error()
+                raise RunFailed(f'node {p.name} exited with code {code}'
+                                + (f': {detail}' if detail else ''))
+
+    def wait_ready(self) -> None:
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        wanted = set(self.nodes)
+        n_plan = graph.expected_subscribers('/maneuver/plan', self.nodes) \
+            if 'attitude_controller' in self.nodes else 0
+        while not (wanted <= self.ready and self.plan_pub.get_subscription_count() >= n_plan):
+            if time.monotonic() > deadline:
+                missing = sorted(wanted - self.ready) or ['orchestrator /maneuver/plan']
+                raise RunFailed(f'nodes not ready after {STARTUP_TIMEOUT_S:g} s: '
+                                + ', '.join(missing))
+            self.spin(0.05)
+        for p in self.procs:
+            p.sample_start_cpu()
+
+    def command(self, command: str, t_end: float = 0.0) -> int:
+        from aist_selfdiag_msgs.msg import SimCommand
+
+        self.seq += 1
+        self.cmd_pub.publish(SimCommand(seq=self.seq, command=command, t_end=float(t_end)))
+        return self.seq
+
+    def sync(self, command: str, t: float, nodes: tuple[str, ...]) -> None:
+        """Send a command for simulated time t and wait until the nodes have acted on it."""
+        nodes = tuple(n for n in nodes if n in self.nodes)
+        seq = self.command(command, t)
+        deadline_s = num(self.params, 'sim.lockstep_deadline_s')
+        t0 = time.monotonic()
+        while not all((n, seq) in self.acks for n in nodes):
+            if time.monotonic() - t0 > deadline_s:
+                late = [n for n in nodes if (n, seq) not in self.acks]
+                raise RunFailed(f'{", ".join(late)} did not finish "{command}" at sim time '
+                                f'{t:g} s within {deadline_s:g} s')
+            self.spin(0.05)
+
+    def collect_counts(self, published_here: dict[str, int],
+                       timeout: float = 60.0) -> dict[str, Any]:
+        """Ask every node for its counts until the recorder has recorded all of them."""
+        deadline = time.monotonic() + timeout
+        while True:
+            self.reports.clear()
+            self.command('report')
+            t_ask = time.monotonic()
+            wanted = set(self.nodes)
+            while not wanted <= set(self.reports) and time.monotonic() - t_ask < 5.0:
+                self.spin(0.05)
+            published = dict(published_here)
+            for n in self.nodes:
+                if n != 'recorder':
+                    published.update(self.reports.get(n, {}))
+            recorded = self.reports.get('recorder', {})
+            if wanted <= set(self.reports) and ('recorder' not in self.nodes or all(
+                    recorded.get(t, -1) == c for t, c in published.items())):
+                return {'published': published, 'recorded': recorded}
+            if time.monotonic() > deadline:
+                missing = {t: (c, recorded.get(t)) for t, c in published.items()
+                           if recorded.get(t) != c}
+                raise RunFailed(f'recorder did not record every message: {missing}')
+            self.spin(0.2)
+
+    def usage(self) -> dict[str, Any]:
+        """CPU seconds and peak RSS of every process of the run."""
+        import resource
+
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        out = {p.name: {**(p.usage or {}), 'max_rss_mb': p.peak_rss_mb} for p in self.procs}
+        for p in self.procs:
+            if p.start_cpu_s is not None:
+                out[p.name]['start_cpu_s'] = p.start_cpu_s
+        out['orchestrator'] = {'cpu_s': own.ru_utime + own.ru_stime,
+                               'max_rss_mb': own.ru_maxrss / 1024.0}
+        return out
+
+    def shutdown(self) -> None:
+        for p in self.procs:
+            p.sample_peak_rss()
+        self.stopping = True
+        if self.node is not None:
+            try:
+                self.command('shutdown')
+                for _ in range(5):
+                    self.executor.spin_once(timeout_sec=0.02)
+            except Exception:  # noqa: BLE001 - context may already be gone
+                pass
+        wait_all(self.procs, 10.0)
+        for p in self.procs:
+            p.stop()
+        if self.node is not None:
+            import rclpy
+
+            self.node.destroy_node()
+            if rclpy.ok():
+                rclpy.shutdown()
+            self.node = None
+
+
+class LiveRun:
+    """A scenario run live: phases, the self-diagnosis verdict, apply, the report."""
+
+    def __init__(self, args: argparse.Namespace):
+        overrides = {} if args.seed is None else {'sim__seed': int(args.seed)}
+        self.params = load_params(args.params, **overrides)
+        validate_params(self.params)
+        self.timing = Timing(self.params)
+        self.scenario_spec = args.scenario
+        self.scenario: Scenario = load_scenario(
+            args.scenario, num(self.params, 'controller.default_rate_deg_s'))
+        fog_params(self.params)  # validates the FOG block before anything starts
+        self.out = args.out or default_out()
+        self.bag = self.out / 'bag'
+        if self.bag.exists():
+            raise ConfigError(f'output {self.bag} exists; choose another --out')
+        self.session = GraphSession(self.params, self.out, graph.LIVE_NODES,
+                                    single_process=args.single_process)
+        self.plans_sent = 0
+        self.worst_channel: int | None = None
+        self.verdicts: list[dict[str, Any]] = []
+        self.phase_log: list[dict[str, Any]] = []
+        self.show_progress = not args.no_progress
+
+    def execute(self, lease: DomainLease) -> dict[str, Any]:
+        from aist_selfdiag.plant.faults import PARAM, to_param
+
+        s = self.session
+        extra: dict[str, Any] = {'recorder.bag_path': str(self.bag.resolve())}
+        if self.scenario.faults:
+            extra[PARAM] = to_param(self.scenario.faults)
+        s.start(lease, extra)
+        s.wait_ready()
+        progress = Progress(self.scenario.duration_s, self.show_progress)
+        wall0 = time.monotonic()
+        try:
+            self.run_phases(progress)
+            s.sync('finish', self.scenario.duration_s, ('calibrator', 'noise_estimator'))
+        finally:
+            progress.close()
+        wall = time.monotonic() - wall0
+        counts = s.collect_counts({'/maneuver/plan': self.plans_sent})
+        return {'wall_s': wall, 'counts': counts}
+
+    def send_plan(self, index: int) -> None:
+        from aist_selfdiag.runtime import wire
+
+        ph = self.scenario.phases[index]
+        nominal = fog_params(self.params).nominal_axes
+        axes_used = []
+        slews = []
+        for sl in ph.slews:
+            ax = resolve_axis(sl, self.worst_channel, ph.fallback_axis, nominal)
+            axes_used.append(list(ax))
+            slews.append(wire.make('aist_selfdiag_msgs/msg/Slew', kind=sl.kind,
+                                   axis=wire.vector3(ax), angle_rad=sl.angle_deg * DEG,
+                                   rate_rad_s=sl.rate_deg_s * DEG, dwell_s=sl.dwell_s))
+        plan = wire.make(
+            'aist_selfdiag_msgs/msg/ManeuverPlan',
+            header=wire.Header(stamp=wire.stamp(int(round(ph.start_s * 1e9))),
+                               frame_id='body'),
+            phase=ph.name, phase_index=index, t_start=ph.start_s, t_end=ph.end_s,
+            start_delay_s=ph.start_delay_s, slews=slews)
+        self.session.plan_pub.publish(wire.to_bytes(plan))
+        self.plans_sent += 1
+        self.phase_log.append({'name': ph.name, 'start_s': ph.start_s, 'end_s': ph.end_s,
+                               'slew_axes_body': axes_used})
+
+    def run_phases(self, progress: Progress) -> None:
+        s = self.session
+        deadline_s = num(self.params, 'sim.lockstep_deadline_s')
+        for i, ph in enumerate(self.scenario.phases):
+            if ph.needs_verdict:
+                self.worst_channel = self.decide_worst_channel(ph.start_s)
+            if ph.apply_calibration:
+                s.sync('apply_calibration', ph.start_s, ('calibrator',))
+            self.send_plan(i)
+            seq = s.command('run_until', ph.end_s)
+            s.last_progress_wall = time.monotonic()
+            while True:
+                st = s.status.get('dynamics')
+                if st is not None and st.seq == seq and st.state == 'reached':
+                    break
+                s.spin(0.1)
+                progress.update(s.progress_time, ph.name)
+                if time.monotonic() - s.last_progress_wall > deadline_s:
+                    raise RunFailed(f'no progress for {deadline_s:g} s at sim time '
+                                    f'{s.progress_time:.1f} s (phase {ph.name})')
+            progress.update(ph.end_s, ph.name)
+
+    def decide_worst_channel(self, t: float) -> int | None:
+        """The channel the self-diagnosis reports worst at simulated time t."""
+        s = self.session
+        if 'calibrator' not in s.nodes:
+            return None
+        s.sync('sync', t, ('calibrator',))
+        t_ns = int(round(t * 1e9))
+        deadline = time.monotonic() + 5.0
+        while t_ns not in s.diagnostics and time.monotonic() < deadline:
+            s.spin(0.05)
+        msg = s.diagnostics.get(t_ns)
+        if msg is None:
+            return None
+        levels, mismatch, healthy = [], [], []
+        for st in msg.status:
+            if not st.name.startswith('fog/'):
+                continue
+            values = {kv.key: kv.value for kv in st.values}
+            levels.append(int.from_bytes(st.level, 'little') if isinstance(st.level, bytes)
+                          else int(st.level))
+            mismatch.append(abs(float(values.get('mismatch_deg_s', 'nan'))))
+            healthy.append(values.get('fault', 'none') == 'none')  # no turns about a faulty FOG
+        if not all(math.isfinite(m) for m in mismatch) or not any(mismatch):
+            return None
+        worst = max(range(len(mismatch)), key=lambda i: (healthy[i], levels[i], mismatch[i]))
+        self.verdicts.append({'t_s': t, 'levels': levels, 'mismatch_deg_s': mismatch,
+                              'worst_channel': worst})
+        return worst
+
+    def write_outputs(self, result: dict[str, Any]) -> None:
+        """report.json, figures, report.md and the table, built by a child process."""
+        from aist_selfdiag.report.job import write_context
+        from aist_selfdiag.runtime.scenario import scenario_path
+
+        write_context(self.out, {
+            'params': self.params,
+            'scenario': str(scenario_path(self.scenario_spec).resolve()),
+            'wall_time_s': result['wall_s'], 'counts': result['counts'],
+            'phases': self.phase_log, 'verdicts': self.verdicts,
+            'processes': self.session.usage(),
+        })
+        proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report.job',
+                               str(self.out)], stdin=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+        if proc.returncode != 0:
+            lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+            raise RunFailed(lines[-1] if lines else f'report exited with {proc.returncode}')
+
+
+class ReplayRun:
+    """A recorded bag through the player and the calibrator alone."""
+
+    def __init__(self, args: argparse.Namespace):
+        from aist_selfdiag.bag.input import open_bag
+
+        self.params = load_params(args.params)
+        validate_params(self.params)
+        fog_params(self.params)
+        self.bag_path = args.replay
+        self.imu_topic, self.attitude_topic = args.imu_topic, args.attitude_topic
+        self.bag = open_bag(args.replay)
+        self.bag.check(self.imu_topic, self.attitude_topic)
+        self.has_phases = self.bag.topics.get('/maneuver/phase') == \
+            'aist_selfdiag_msgs/msg/ManeuverPhase'
+        stamps = [ev[1] for ev in self.bag.samples(
+            self.imu_topic, self.attitude_topic,
+            '/maneuver/phase' if self.has_phases else None)]
+        self.t_first = stamps[0] * 1e-9 if stamps else 0.0
+        self.t_last = stamps[-1] * 1e-9 if stamps else 0.0
+        self.rates = self.bag.rates()
+        self.gyro_period_ns = self.bag.periods_ns()[0]
+        self.bag_summary = self.bag.summary()
+        self.bag = None  # the player reads it again; the nodes fork from a small process
+        self.out = args.out or default_out()
+        self.session = GraphSession(self.params, self.out, graph.REPLAY_NODES,
+                                    single_process=args.single_process)
+        self.session.progress_node = 'calibrator'
+        self.show_progress = not args.no_progress
+
+    def execute(self, lease: DomainLease) -> dict[str, Any]:
+        s = self.session
+        s.start(lease, {
+            'replay.bag': str(Path(self.bag_path).resolve()),
+            'replay.imu_topic': self.imu_topic,
+            'replay.attitude_topic': self.attitude_topic,
+            'replay.use_phases': self.has_phases,
+            'calibrator.replay': True,
+            'calibrator.use_markers': self.has_phases,
+            'calibrator.gyro_period_ns': int(self.gyro_period_ns),
+        })
+        s.wait_ready()
+        progress = Progress(max(self.t_last - self.t_first, 1.0), self.show_progress,
+                            self.t_first)
+        wall0 = time.monotonic()
+        deadline_s = num(self.params, 'sim.lockstep_deadline_s')
+        try:
+            s.command('run_until', math.inf)
+            s.last_progress_wall = time.monotonic()
+            while not (s.status.get('player') and s.status['player'].state == 'done'):
+                s.spin(0.05)
+                progress.update(s.progress_time, 'replay')
+                if time.monotonic() - s.last_progress_wall > deadline_s:
+                    raise RunFailed(f'replay made no progress for {deadline_s:g} s')
+            t_end = s.status['player'].sim_time
+            s.sync('finish', t_end, ('calibrator',))
+            progress.update(t_end, 'replay')
+        finally:
+            progress.close()
+        wall = time.monotonic() - wall0
+        counts = s.collect_counts({})
+        deadline = time.monotonic() + 5.0
+        while len({m.method for m in s.results if _stamp_s(m) >= t_end}) < 2 \
+                and time.monotonic() < deadline:
+            s.spin(0.05)
+        return {'wall_s': wall, 'counts': counts, 't_end': t_end}
+
+    def write_outputs(self, result: dict[str, Any]) -> None:
+        from aist_selfdiag.report.run_report import calibration_dict
+
+        final: dict[str, Any] = {}
+        for msg in self.session.results:
+            final[msg.method] = msg
+        if not final:
+            raise RunFailed('the calibrator published no result')
+        summary = self.bag_summary
+        span = self.t_last - self.t_first
+        doc = {
+            'source': str(self.bag_path),
+            'imu_topic': self.imu_topic, 'attitude_topic': self.attitude_topic,
+            'gyro_hz': self.rates[0], 'attitude_hz': self.rates[1],
+            'segments_from': 'maneuver_phase' if self.has_phases else 'data',
+            'bag': summary,
+            'wall_time_s': result['wall_s'],
+            'real_time_factor': span / result['wall_s'] if result['wall_s'] > 0 else None,
+            'calibration': {m: calibration_dict(msg) for m, msg in final.items()},
+            'processes': self.session.usage(),
+        }
+        for cal in doc['calibration'].values():
+            cal['source'] = str(self.bag_path)
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / 'calibration.json').write_text(json.dumps(doc, indent=2))
+        print(replay_table(doc, self.out))
+
+
+def _stamp_s(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def replay_table(doc: dict[str, Any], out: Path) -> str:
+    """The replay's summary on the terminal."""
+    from aist_selfdiag.report.run_report import estimate_rows
+
+    lines = [f"replay of {doc['source']}: gyro {doc['gyro_hz']:.3g} Hz, star tracker "
+             f"{doc['attitude_hz']:.3g} Hz, segments from {doc['segments_from']}"]
+    rtf = doc.get('real_time_factor')
+    if rtf:
+        lines.append(f"{doc['wall_time_s']:.1f} wall s, real-time factor {rtf:.0f}x")
+    skipped = {k: v for k, v in {**doc['bag'].get('skipped', {}),
+                                 **doc['bag'].get('flagged', {})}.items() if v}
+    if skipped:
+        lines.append('skipped or flagged: ' + ', '.join(f'{k} {v}' for k, v in skipped.items()))
+    lines += ['', *estimate_rows(doc['calibration'], ('1', '2', '3'))]
+    lines.append(f'\noutput: {out}/calibration.json')
+    return '\n'.join(lines)
+
+
+class Progress:
+    """A progress bar over simulated time with phase and real-time factor."""
+
+    def __init__(self, total_s: float, enabled: bool, t0_s: float = 0.0):
+        self.t0 = time.monotonic()
+        self.offset = t0_s
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=round(total_s), unit='sim s', dynamic_ncols=True,
+                            file=sys.stderr, bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} '
+                            'sim s [{elapsed}<{remaining}{postfix}]')
+        self.last = 0.0
+
+    def update(self, sim_time: float, phase: str) -> None:
+        done = sim_time - self.offset
+        if self.bar is None or done <= self.last:
+            return
+        wall = time.monotonic() - self.t0
+        self.bar.update(done - self.last)
+        self.last = done
+        self.bar.set_postfix_str(f'{phase}, RTF {done / max(wall, 1e-9):.0f}x', refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def main(argv: list[str] | None = None) -> int:
+    from aist_selfdiag.bag.input import BagError
+
+    args = parse_args(argv)
+    try:
+        run = ReplayRun(args) if args.replay is not None else LiveRun(args)
+    except (ConfigError, BagError) as exc:
+        print(f'run_all.py: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+
+    def on_signal(signum, _frame):
+        raise Interrupted(signum)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    lease = None
+    code, message = EXIT_OK, ''
+    result: dict[str, Any] = {}
+    try:
+        lease = DomainLease(args.domain_id)
+        result = run.execute(lease)
+    except Interrupted as exc:
+        code, message = exc.exit_code, f'interrupted by {exc}'
+    except (RunFailed, RuntimeError) as exc:
+        code, message = EXIT_FAILED, str(exc)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        run.session.shutdown()
+        if lease is not None:
+            lease.release()
+        for s, h in old.items():
+            signal.signal(s, h)
+    if code == EXIT_OK:
+        try:
+            run.write_outputs(result)
+        except RunFailed as exc:
+            code, message = EXIT_FAILED, str(exc)
+        except KeyboardInterrupt:
+            code, message = 130, 'interrupted while writing the outputs'
+    if code != EXIT_OK:
+        write_partial_report(run, code, message)
+        print(f'run_all.py: {message}', file=sys.stderr)
+    return code
+
+
+def write_partial_report(run: LiveRun | ReplayRun, code: int, message: str) -> None:
+    """What is known of a run that did not finish: why, how far, and what the bag holds."""
+    out = run.session.out
+    if not out.exists():
+        return
+    doc: dict[str, Any] = {
+        'status': 'interrupted' if code >= 128 else 'failed', 'exit_code': code,
+        'message': message, 'sim_time_s': run.session.progress_time,
+        'processes': run.session.usage(),
+    }
+    bag = getattr(run, 'bag', None)
+    if isinstance(bag, Path) and bag.exists():
+        try:
+            from rosbags.highlevel import AnyReader
+
+            from aist_selfdiag.bag.types import typestore
+
+            with AnyReader([bag], default_typestore=typestore()) as reader:
+                counts: dict[str, int] = {}
+                for c in reader.connections:
+                    counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+                doc['messages'] = counts
+                doc['bag_end_s'] = reader.end_time * 1e-9 if counts else None
+        except Exception as exc:  # noqa: BLE001 - report what can be reported
+            doc['bag_error'] = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    name = 'report.json' if isinstance(run, LiveRun) else 'calibration.json'
+    (out / name).write_text(json.dumps(doc, indent=2))
