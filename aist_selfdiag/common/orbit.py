@@ -8,6 +8,7 @@ SI units throughout.
 from __future__ import annotations
 
 import math
+from datetime import datetime, timezone
 
 import numpy as np
 
@@ -41,6 +42,14 @@ class CircularOrbit:
         """Position in ECI at time t (s), m."""
         return self.radius * self.unit_position_eci(t)
 
+    def states_eci(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (N, 3) m and velocities (N, 3) m/s in ECI at times t (N,) s."""
+        u = self.arg_lat0 + self.mean_motion * np.asarray(t, dtype=float)
+        c, s = np.cos(u)[:, None], np.sin(u)[:, None]
+        r = self.radius * (c * self._p + s * self._q)
+        v = self.radius * self.mean_motion * (c * self._q - s * self._p)
+        return r, v
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix: skew(a) @ b = a x b (cheaper than np.cross for one 3-vector)."""
@@ -59,18 +68,28 @@ def gravity_gradient_torque(
     return (3.0 * mean_motion**2) * (skew(r) @ (inertia @ r))
 
 
-def body_from_eci(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R(q)^T v for a quaternion (x, y, z, w), scaled by 1/|q|^2 so RK4 stage values need
-    no normalising: the rotation-matrix formula, cheaper than a Rotation object per stage."""
+def body_from_eci_matrix(q: np.ndarray) -> np.ndarray:
+    """R(q)^T (3, 3) for a quaternion (x, y, z, w), scaled by 1/|q|^2 so RK4 stage values
+    need no normalising: the rotation-matrix formula, cheaper than a Rotation object."""
     x, y, z, w = q.tolist()
     s = 2.0 / (x * x + y * y + z * z + w * w)
     xx, yy, zz = s * x * x, s * y * y, s * z * z
     xy, xz, yz, wx, wy, wz = s * x * y, s * x * z, s * y * z, s * w * x, s * w * y, s * w * z
-    rt = np.array(
+    return np.array(
         [
             [1.0 - yy - zz, xy + wz, xz - wy],
             [xy - wz, 1.0 - xx - zz, yz + wx],
             [xz + wy, yz - wx, 1.0 - xx - yy],
         ]
     )
-    return rt @ v
+
+
+def body_from_eci(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R(q)^T v: an ECI vector in the body frame of the attitude q (x, y, z, w)."""
+    return body_from_eci_matrix(q) @ v
+
+
+def parse_epoch(text: str) -> datetime:
+    """A UTC epoch from ISO 8601 text (naive times are UTC)."""
+    t = datetime.fromisoformat(str(text))
+    return t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t.astimezone(timezone.utc)

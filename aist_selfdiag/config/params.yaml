@@ -1,12 +1,24 @@
 # aist_selfdiag default parameters (ROS 2 params-file format).
-# Every node of the graph reads this one file; `run_all.py --params FILE` overlays a file of
-# the same shape on it. Units follow each name. No public source gives AIST-2D's inertia,
-# wheels or sensor datasheets: the values below are a documented analog, marked
+# `run_all.py --params FILE` overlays a file of the same shape on it. Units follow each name.
+# No public source gives AIST-2D's inertia, wheels or sensor datasheets: the values below are
+# a documented analog, marked
 #   [paper]   taken from or implied by the reference paper,
 #   [assumed] chosen for a ~500 kg Earth-observation spacecraft of that class,
 #   [datasheet-class] typical of navigation-grade FOGs / star trackers of that class.
+#
+# Two sides (DESIGN 4a). Everything outside the plant.*, dispersion.* and knowledge.*
+# blocks is NOMINAL: what the flight software is told (design inertia, datasheets, nominal
+# mounting, orbit, gains). Every node reads it. The plant.* block says how the plant is
+# built and dispersion.* how a run's truth is drawn around the nominal values; from them the
+# orchestrator draws the run's truth (truth.* values, written to OUT/truth.yaml and given
+# only to the plant nodes: dynamics, fog, star_tracker). On-board nodes never see them.
 /**:
   ros__parameters:
+    # --- knowledge profile -----------------------------------------------------------
+    knowledge.profile: realistic    # realistic: the truth drawn per seed around nominal with
+                                    # the dispersions below; ideal: the plant is exactly the
+                                    # nominal model (the paper's own simulation)
+
     # --- simulation -------------------------------------------------------------------
     sim.seed: 1                     # master seed; every random stream derives from it
     sim.control_rate_hz: 1.0        # [assumed] controller period 1 s; lockstep handshake rate
@@ -25,33 +37,25 @@
     # --- spacecraft -------------------------------------------------------------------
     spacecraft.mass_kg: 500.0       # [assumed] AIST-2D is about 530 kg
     # Inertia tensor, row-major, kg m^2 [assumed, small products of inertia]
-    spacecraft.inertia: [420.0, -5.0, 3.0, -5.0, 470.0, -4.0, 3.0, -4.0, 330.0]
+    spacecraft.inertia: [420.0, -5.0, 3.0, -5.0, 470.0, -4.0, 3.0, -4.0, 330.0]   # design
     spacecraft.initial_attitude_xyzw: [0.0, 0.0, 0.0, 1.0]   # body in ECI at t = 0
-    spacecraft.initial_rate_deg_s: [0.05, -0.04, 0.03]       # [paper] small initial rates
-    spacecraft.disturbance_torque_nm: [0.0, 0.0, 0.0]        # residual constant torque, body
-    spacecraft.gravity_gradient: true
 
     # --- orbit (circular, Keplerian) [paper: 490 km sun-synchronous] ------------------
     orbit.altitude_m: 490000.0
     orbit.inclination_deg: 97.3
     orbit.raan_deg: 0.0
     orbit.arg_latitude0_deg: 0.0
+    orbit.epoch_utc: '2024-06-21T10:30:00'   # [assumed] t = 0 (sun, Earth rotation)
 
     # --- reaction wheels: three, along body X, Y, Z [assumed] --------------------------
     wheels.torque_limit_nm: 0.2     # [assumed] 0.2 N m class wheel
     wheels.momentum_limit_nms: 12.0 # [assumed] 12 N m s class wheel
-    wheels.initial_momentum_nms: [0.0, 0.0, 0.0]
 
     # --- fibre-optic gyros: three single-axis FOGs ------------------------------------
     fog.rate_hz: 10.0               # [paper] output rate
     # Nominal sensitive axes e0_i as rows (body frame): FOG i along body axis i
     fog.nominal_axes: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    # Errors actually simulated (the truth the calibration must find). Chosen so the raw
-    # mismatch in 1 deg/s turns is about 0.006 deg/s [paper]; Z the worst channel [paper].
-    fog.scale_factor_error: [1.5e-3, -1.0e-3, 2.5e-3]          # dimensionless (1500 ppm ...)
-    # alpha_1, beta_1, alpha_2, beta_2, alpha_3, beta_3, rad (1-3 mrad) [assumed]
-    fog.misalignment_rad: [1.0e-3, -1.5e-3, 2.0e-3, 1.0e-3, -2.5e-3, 3.0e-3]
-    fog.bias_deg_h: [2.0, -3.0, 4.0]                           # [datasheet-class] 2-4 deg/h
+    # Datasheet noise (what the flight software is told):
     fog.bias_instability_deg_h: [0.02, 0.02, 0.02]             # [datasheet-class] 1-sigma
     fog.bias_correlation_time_s: 3600.0                        # Gauss-Markov [assumed]
     fog.arw_deg_rt_h: [0.003, 0.003, 0.003]                    # [datasheet-class]
@@ -69,9 +73,12 @@
     controller.integral_time_s: 300.0         # [paper: integral correction] time constant
     controller.max_accel_deg_s2: 0.02         # slew acceleration limit (wheel torque bound)
     controller.default_rate_deg_s: 1.0        # [paper] turn rate about 1 deg/s
+    controller.calibration_latency_s: 2.0     # a calibration refresh applied at t is flown
+                                              # from t + this (the controller waits for it)
 
     # --- calibrator and self-diagnosis ---------------------------------------------------
-    # The calibrator assumes the datasheet noise of the FOGs and star tracker above.
+    # The calibrators start from the datasheet noise of the FOGs and star tracker above and
+    # follow what they measure (formula (11) on their residuals).
     calibrator.result_period_s: 50.0          # /calibration/result while estimating
     calibrator.track_after_apply: true        # once applied, refresh the estimate in use
                                               # every result period (follows bias wander)
@@ -100,7 +107,46 @@
 
     # --- noise estimator -----------------------------------------------------------------
     noise.estimate_period_s: 10.0             # /noise/estimate
+    noise.gravity_gradient_model: true        # the filter models the gravity gradient
 
     # --- replay ----------------------------------------------------------------------------
     replay.window_s: 30.0                     # the player stays this far ahead of the
                                               # calibrator, in bag time (flow control)
+
+    # === the plant as built (truth; never given to an on-board node) =====================
+    plant.spacecraft.initial_rate_deg_s: [0.05, -0.04, 0.03]   # [paper] small initial rates
+    plant.spacecraft.gravity_gradient: true
+    plant.wheels.initial_momentum_nms: [0.0, 0.0, 0.0]
+    # FOG errors actually built in (what the calibration must find). Chosen so the raw
+    # mismatch in 1 deg/s turns is about 0.006 deg/s [paper]; Z the worst channel [paper].
+    plant.fog.scale_factor_error: [1.5e-3, -1.0e-3, 2.5e-3]    # dimensionless (1500 ppm ...)
+    # alpha_1, beta_1, alpha_2, beta_2, alpha_3, beta_3, rad (1-3 mrad) [assumed]
+    plant.fog.misalignment_rad: [1.0e-3, -1.5e-3, 2.0e-3, 1.0e-3, -2.5e-3, 3.0e-3]
+    plant.fog.bias_deg_h: [2.0, -3.0, 4.0]                     # [datasheet-class] 2-4 deg/h
+    # Wheels (realistic profile): friction opposing the wheel's spin, and the reported
+    # momentum from wheel-speed sensing (noise, quantisation) [assumed]
+    plant.wheels.friction_coulomb_nm: 2.0e-4        # N m, Coulomb part (smoothed near zero)
+    plant.wheels.friction_viscous_nm_per_nms: 1.0e-5  # N m per N m s of wheel momentum
+    plant.wheels.momentum_noise_nms: 2.0e-4         # 1-sigma white noise on the report
+    plant.wheels.momentum_quantum_nms: 1.0e-3       # quantisation step of the report
+    # Environment (realistic profile): disturbance torques the on-board model lacks.
+    # Geomagnetic field IGRF (ppigrf), density NRLMSIS (pymsis), both tabulated along the
+    # orbit; solar pressure with a cylindrical Earth shadow.
+    plant.environment.table_step_s: 10.0           # s between tabulated orbit points
+    plant.environment.f107_sfu: 150.0              # solar flux (daily and 81-day mean)
+    plant.environment.ap: 15.0                     # geomagnetic index for NRLMSIS
+    plant.disturbances.drag_area_m2: 2.0           # [assumed] projected area
+    plant.disturbances.drag_coefficient: 2.2
+    plant.disturbances.srp_area_m2: 3.0            # [assumed] incl. the solar array
+    plant.disturbances.srp_reflectivity: 0.3       # (1 + reflectivity) on the pressure
+
+    # === dispersions of the realistic profile: truth drawn per seed around nominal =======
+    dispersion.inertia_moment_rel: 0.02            # 1-sigma relative, each principal moment
+    dispersion.inertia_product_kgm2: 2.0           # 1-sigma, each product of inertia
+    dispersion.wheel_torque_scale: 0.01            # 1-sigma scale error of each wheel
+    dispersion.wheel_friction_rel: 0.3             # 1-sigma relative on both friction terms
+    dispersion.residual_dipole_am2: 0.3            # 1-sigma residual magnetic dipole per axis
+    dispersion.cp_offset_m: 0.05                   # 1-sigma centre-of-pressure offset per axis
+    dispersion.fog_arw_rel: 0.2                    # 1-sigma relative, ARW off the datasheet
+    dispersion.fog_bias_instability_rel: 0.2       # 1-sigma relative, off the datasheet
+    dispersion.star_tracker_noise_rel: 0.2         # 1-sigma relative, both noise terms

@@ -49,17 +49,21 @@ from aist_selfdiag.onboard.diagnosis import (
     LEVEL_NAMES,
     OK,
     ChannelMonitor,
-    DiagnosisThresholds,
 )
 from aist_selfdiag.onboard.faults import (
     DESCRIPTION,
     EstimatorGuard,
     Fault,
     FaultDetector,
-    FaultThresholds,
+)
+from aist_selfdiag.onboard.nominal import (
+    diagnosis_thresholds,
+    fault_thresholds,
+    nominal_fog,
+    nominal_star_tracker,
 )
 from aist_selfdiag.runtime import graph, wire
-from aist_selfdiag.runtime.config import Timing, fog_params, num, star_tracker_params
+from aist_selfdiag.runtime.config import Timing, num
 from aist_selfdiag.runtime.sim_node import SimNode, run_node
 from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand, SimStatus
@@ -70,38 +74,17 @@ GYRO, SEGMENT, STAR = 0, 1, 2
 NO_ORIENTATION = np.array([-1.0] + [0.0] * 8)
 
 
-def thresholds(p: dict) -> DiagnosisThresholds:
-    """Self-diagnosis limits from the parameters."""
-    return DiagnosisThresholds(
-        mismatch_warn_rad_s=num(p, 'diagnosis.mismatch_warn_deg_s') * DEG,
-        mismatch_error_rad_s=num(p, 'diagnosis.mismatch_error_deg_s') * DEG,
-        noise_warn_ratio=num(p, 'diagnosis.noise_warn_ratio'),
-        noise_error_ratio=num(p, 'diagnosis.noise_error_ratio'),
-        min_segment_s=num(p, 'diagnosis.min_segment_s'))
-
-
-def fault_thresholds(p: dict) -> FaultThresholds:
-    """Sensor-fault checks from the parameters."""
-    return FaultThresholds(
-        stuck_s=num(p, 'diagnosis.fault_stuck_s'),
-        stuck_tolerance=num(p, 'diagnosis.fault_stuck_tolerance'),
-        noise_window_s=num(p, 'diagnosis.fault_noise_window_s'),
-        noise_ratio=num(p, 'diagnosis.fault_noise_ratio'),
-        jump_window_s=num(p, 'diagnosis.fault_jump_window_s'),
-        jump_rad_s=num(p, 'diagnosis.fault_jump_deg_h') * DEG / 3600.0,
-        jump_rate_allowance=num(p, 'diagnosis.fault_jump_rate_allowance'),
-        st_dropout_s=num(p, 'diagnosis.st_dropout_s'))
-
-
 class CalibratorNode(SimNode):
     """Wires the calibration estimators and the channel monitor to the sensor streams."""
+
+    side = 'onboard'
 
     def __init__(self) -> None:
         super().__init__('calibrator')
         p = self.params
         self.timing = Timing(p)
-        fog = fog_params(p)
-        st = star_tracker_params(p)
+        fog = nominal_fog(p)
+        st = nominal_star_tracker(p)
         self.nominal = fog.nominal_axes
         self.replay = bool(p.get('calibrator.replay', False))
         self.use_markers = bool(p.get('calibrator.use_markers', True))
@@ -115,8 +98,10 @@ class CalibratorNode(SimNode):
                                 st.sigma_about_rad, st.boresight_body)
         self.guard = EstimatorGuard({'lsq': lsq, 'paper': paper},
                                     num(p, 'calibrator.fault_history_s'))
-        self.sigma_datasheet = fog.arw_rad_rt_s * math.sqrt(fog.rate_hz)
-        self.monitor = ChannelMonitor(fog.nominal_axes, self.sigma_datasheet, thresholds(p))
+        # Datasheet noise of one reading at the data's own rate (a replayed bag's may differ).
+        self.sigma_datasheet = fog.sigma_per_sample(self.dt)
+        self.monitor = ChannelMonitor(fog.nominal_axes, self.sigma_datasheet,
+                                      diagnosis_thresholds(p))
         self.faults = FaultDetector(fog.nominal_axes, self.sigma_datasheet, self.dt,
                                     fault_thresholds(p))
         self.excluded: dict[int, Fault] = {}

@@ -5,7 +5,12 @@ the period's start, integrates the period in sensor-rate steps and publishes the
 the end of every step the mean body rate over the step (what an integrating gyro sees), at
 the star tracker's instants the attitude, and at the period's end the wheel momentum (and
 /clock every sim.clock_period_s). The first samples are stamped one step after t = 0, so
-every stream holds exactly its rate times the simulated duration.
+every stream holds exactly its rate times the simulated duration; the wheel momentum is
+also reported at t = 0.
+
+It is a plant node: it reads the run's drawn truth (true inertia, wheels as built,
+disturbances from the environment table; plant.truth) besides the nominal parameters. The
+wheel momentum it publishes is what the wheels report (noise, quantisation).
 """
 
 from __future__ import annotations
@@ -13,9 +18,21 @@ from __future__ import annotations
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 
+from aist_selfdiag.plant.disturbances import Disturbances
 from aist_selfdiag.plant.dynamics import SpacecraftDynamics
+from aist_selfdiag.plant.environment import EnvironmentTable
+from aist_selfdiag.plant.truth import disturbance_truth, spacecraft_truth, wheel_truth
+from aist_selfdiag.plant.wheels import WheelModel
 from aist_selfdiag.runtime import graph, wire
-from aist_selfdiag.runtime.config import DEG, ConfigError, Timing, num, spacecraft_params, vec
+from aist_selfdiag.runtime.config import (
+    DEG,
+    ConfigError,
+    RandomStream,
+    Timing,
+    num,
+    seed_sequence,
+    vec,
+)
 from aist_selfdiag.runtime.sim_node import SimNode, run_node
 from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag_msgs.msg import SimCommand, SimStatus
@@ -24,16 +41,26 @@ from aist_selfdiag_msgs.msg import SimCommand, SimStatus
 class DynamicsNode(SimNode):
     """Integrates the spacecraft and drives simulated time in lockstep with the controller."""
 
+    side = 'plant'
+
     def __init__(self) -> None:
         super().__init__('dynamics')
         p = self.params
         self.timing = Timing(p)
         q0 = vec(p, 'spacecraft.initial_attitude_xyzw', 4)
+        self.wheels = WheelModel(wheel_truth(p),
+                                 np.random.default_rng(seed_sequence(p, RandomStream.WHEEL_SENSOR)))
+        dist = disturbance_truth(p)
+        disturbance = None
+        if dist is not None:
+            table = EnvironmentTable.load(p['truth.environment.table'])
+            disturbance = Disturbances(dist, table).torque_body
         self.sim = SpacecraftDynamics(
-            spacecraft_params(p), q0 / np.linalg.norm(q0),
-            vec(p, 'spacecraft.initial_rate_deg_s', 3) * DEG,
-            h0=vec(p, 'wheels.initial_momentum_nms', 3),
-            substeps=int(p.get('sim.dynamics_substeps', 1)))
+            spacecraft_truth(p), q0 / np.linalg.norm(q0),
+            vec(p, 'truth.spacecraft.initial_rate_deg_s', 3) * DEG,
+            h0=vec(p, 'truth.wheels.initial_momentum_nms', 3),
+            substeps=int(p.get('sim.dynamics_substeps', 1)),
+            wheels=self.wheels, disturbance=disturbance)
         self.t_ns = 0
         self.t_end_ns = 0
         self.seq = 0
@@ -71,6 +98,8 @@ class DynamicsNode(SimNode):
             return
         self.seq = cmd.seq
         self.t_end_ns = int(round(cmd.t_end * 1e9))
+        if not self.started and self.t_ns == 0:
+            self.publish_momentum()  # the wheels report at t = 0 too
         self.started = True
         self.advance()
 
@@ -117,8 +146,13 @@ class DynamicsNode(SimNode):
         if self.t_ns % self.clock_ns == 0:
             self._clock.clock = stamp
             self.pub_clock(self._clock)
-        self._h.header.stamp = stamp
-        self._h.vector = wire.vector3(self.sim.params.wheel_axes @ self.sim.h)
+        self.publish_momentum()
+
+    def publish_momentum(self) -> None:
+        """The wheel momentum as the wheels report it, body frame, at the current time."""
+        self._h.header.stamp = wire.stamp(self.t_ns)
+        self._h.vector = wire.vector3(self.sim.params.wheel_axes
+                                      @ self.wheels.reported_momentum(self.sim.h))
         self.pub_h(self._h)
 
     def report_progress(self, state: str) -> None:

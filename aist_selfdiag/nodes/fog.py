@@ -3,7 +3,7 @@
 For each truth sample (the mean body rate over the last sample interval) it publishes one
 sensor_msgs/Imu whose angular_velocity.x/y/z are the readings of FOG 1, 2, 3 along their
 own sensitive axes (frame_id "fog"); orientation and linear acceleration are unreported.
-The scenario's FOG faults (parameter faults.events, see plant.faults) act on the
+The scenario's FOG faults (parameter truth.faults.events, see plant.faults) act on the
 readings after the model has drawn them.
 """
 
@@ -14,23 +14,24 @@ from geometry_msgs.msg import Vector3Stamped
 
 from aist_selfdiag.plant.faults import PARAM, FogFaults, from_param
 from aist_selfdiag.plant.fog import FogModel
+from aist_selfdiag.plant.truth import fog_truth
 from aist_selfdiag.runtime import wire
-from aist_selfdiag.runtime.config import Timing, fog_params, seed_sequence
+from aist_selfdiag.runtime.config import RandomStream, Timing, seed_sequence
 from aist_selfdiag.runtime.sim_node import SimNode, run_node
 from aist_selfdiag.runtime.stamps import from_msg
-
-FOG_STREAM = 1
 
 
 class FogNode(SimNode):
     """Wires the FOG model between /truth/angular_velocity and /fog/imu."""
 
+    side = 'plant'
+
     def __init__(self) -> None:
         super().__init__('fog')
-        params = fog_params(self.params)
+        params = fog_truth(self.params)
         self.dt = Timing(self.params).dt
-        self.model = FogModel(params, np.random.default_rng(seed_sequence(self.params,
-                                                                          FOG_STREAM)))
+        self.model = FogModel(params, np.random.default_rng(
+            seed_sequence(self.params, RandomStream.FOG)))
         self.faults = FogFaults(from_param(self.params.get(PARAM)))
         self.pub = self.publisher('/fog/imu')
         self.subscribe('/truth/angular_velocity', Vector3Stamped, self.on_rate)

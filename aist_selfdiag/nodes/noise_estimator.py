@@ -21,14 +21,14 @@ import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import Imu
 
-from aist_selfdiag.common.orbit import CircularOrbit
 from aist_selfdiag.onboard.noise import (
     RateKalmanFilter,
     RecursiveMoments,
     gravity_gradient_model,
 )
+from aist_selfdiag.onboard.nominal import design_inertia, nominal_fog
 from aist_selfdiag.runtime import wire
-from aist_selfdiag.runtime.config import Timing, fog_params, num, spacecraft_params, vec
+from aist_selfdiag.runtime.config import Timing, num, orbit_params
 from aist_selfdiag.runtime.sim_node import SimNode, run_node
 from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag_msgs.msg import CalibrationResult, SimCommand
@@ -40,23 +40,23 @@ VARIANCE_EVERY = 10  # samples between updates of the filter's measurement varia
 class NoiseEstimatorNode(SimNode):
     """Wires formula (11) and the rate filter between the calibrated and filtered rates."""
 
+    side = 'onboard'
+
     def __init__(self) -> None:
         super().__init__('noise_estimator')
         p = self.params
         self.timing = Timing(p)
-        fog = fog_params(p)
+        fog = nominal_fog(p)
         self.dt = self.timing.dt
         self.datasheet_var = (fog.arw_rad_rt_s ** 2) * fog.rate_hz
-        self.inertia = vec(p, 'spacecraft.inertia', 9).reshape(3, 3)
+        self.inertia = design_inertia(p)
         self.filter = RateKalmanFilter(self.inertia, self.datasheet_var)
-        sc = spacecraft_params(p)
-        self.orbit = CircularOrbit(sc.orbit_altitude_m, sc.orbit_inclination_rad,
-                                   sc.orbit_raan_rad, sc.orbit_arg_lat0_rad)
-        self.gravity_gradient = sc.gravity_gradient
+        self.orbit = orbit_params(p)
+        self.gravity_gradient = bool(p['noise.gravity_gradient_model'])
         self.moments = RecursiveMoments()
         self.samples: deque = deque()
         self.torque: dict[int, np.ndarray] = {}
-        self.momentum: dict[int, np.ndarray] = {0: vec(p, 'wheels.initial_momentum_nms', 3)}
+        self.momentum: dict[int, np.ndarray] = {}  # reported wheel momentum by stamp
         self.apply_ns: list[int] = []  # calibration switches still ahead, in order
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
         self.tracking = bool(p.get('calibrator.track_after_apply', True))

@@ -3,7 +3,7 @@
 It measures each /truth/attitude sample (published at the tracker's rate). A sample with no
 valid solution (body rate, from the last two attitudes, above the tracker's limit) is still
 published, with the quaternion set to all zeros, so downstream nodes know the sample exists
-and is invalid. During a scenario's star-tracker dropout (parameter faults.events, see
+and is invalid. During a scenario's star-tracker dropout (parameter truth.faults.events, see
 plant.faults) every sample is such a "no solution" sample; the model still draws its
 noise, so the random stream is the same as without the dropout.
 """
@@ -16,23 +16,25 @@ from scipy.spatial.transform import Rotation
 
 from aist_selfdiag.plant.faults import PARAM, StarTrackerFaults, from_param
 from aist_selfdiag.plant.star_tracker import StarTrackerModel
+from aist_selfdiag.plant.truth import star_tracker_truth
 from aist_selfdiag.runtime import wire
-from aist_selfdiag.runtime.config import Timing, seed_sequence, star_tracker_params
+from aist_selfdiag.runtime.config import RandomStream, Timing, seed_sequence
 from aist_selfdiag.runtime.sim_node import SimNode, run_node
 from aist_selfdiag.runtime.stamps import from_msg
 
-STAR_TRACKER_STREAM = 2
 NO_SOLUTION = (0.0, 0.0, 0.0, 0.0)
 
 
 class StarTrackerNode(SimNode):
     """Wires the star-tracker model between /truth/attitude and /star_tracker/attitude."""
 
+    side = 'plant'
+
     def __init__(self) -> None:
         super().__init__('star_tracker')
         self.timing = Timing(self.params)
-        rng = np.random.default_rng(seed_sequence(self.params, STAR_TRACKER_STREAM))
-        self.model = StarTrackerModel(star_tracker_params(self.params), rng)
+        rng = np.random.default_rng(seed_sequence(self.params, RandomStream.STAR_TRACKER))
+        self.model = StarTrackerModel(star_tracker_truth(self.params), rng)
         self.faults = StarTrackerFaults(from_param(self.params.get(PARAM)))
         self.pub = self.publisher('/star_tracker/attitude')
         self.subscribe('/truth/attitude', QuaternionStamped, self.on_attitude)

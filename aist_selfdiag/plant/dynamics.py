@@ -7,6 +7,7 @@ omega is the body angular velocity in the body frame, rad/s; SI units throughout
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,12 +33,9 @@ class SpacecraftParams:
     disturbance_torque_body: np.ndarray = field(default_factory=lambda: np.zeros(3))  # N m
 
 
-
-
-
-
-
-
+# A torque that varies on the orbit's time scale, evaluated once per step at its start:
+# disturbance(t s, q (x, y, z, w)) -> (3,) N m, body frame.
+DisturbanceFn = Callable[[float, np.ndarray], np.ndarray]
 
 
 def _omega_matrix(w: np.ndarray) -> np.ndarray:
@@ -50,7 +48,11 @@ class SpacecraftDynamics:
     """Euler's equations with wheels, quaternion kinematics, fixed-step RK4.
 
     Body equation: J w' = -w x (J w + A h) - A tau_w + M_ext, wheel momenta h' = tau_w
-    (tau_w is the torque applied TO the wheels, so the body feels -A tau_w).
+    (tau_w is the torque applied TO the wheels, so the body feels -A tau_w). M_ext is the
+    gravity gradient (every RK4 stage), the constant disturbance of the params and the
+    optional ``disturbance`` function (held over each step). With ``wheels``
+    (plant.wheels.WheelModel) the limited command is applied with the wheels' scale error
+    and friction.
     """
 
     def __init__(
@@ -61,8 +63,12 @@ class SpacecraftDynamics:
         h0: np.ndarray | None = None,
         t0: float = 0.0,
         substeps: int = 1,
+        wheels=None,
+        disturbance: DisturbanceFn | None = None,
     ) -> None:
         self.params = params
+        self.wheels = wheels
+        self.disturbance = disturbance
         self.inertia = np.asarray(params.inertia, dtype=float)
         self.inertia_inv = np.linalg.inv(self.inertia)
         self.wheel_axes = np.asarray(params.wheel_axes, dtype=float).reshape(3, -1)
@@ -83,24 +89,28 @@ class SpacecraftDynamics:
         self.omega = np.asarray(omega0, dtype=float).copy()
         self.h = np.zeros(self.n_wheels) if h0 is None else np.asarray(h0, dtype=float).copy()
         self.applied_wheel_torque = np.zeros(self.n_wheels)
+        self._held = self._disturbance  # the disturbance held over the current step
 
     def external_torque_body(self, t: float, q: np.ndarray) -> np.ndarray:
-        """Gravity-gradient plus constant disturbance torque at time t (s), body frame, N m."""
+        """Gravity gradient plus the held disturbance torque at time t (s), body frame, N m."""
         if not self.params.gravity_gradient:
-            return self._disturbance
+            return self._held
         r = body_from_eci(q, self.orbit.unit_position_eci(t))
-        return gravity_gradient_torque(self.inertia, r, self.orbit.mean_motion) + self._disturbance
+        return gravity_gradient_torque(self.inertia, r, self.orbit.mean_motion) + self._held
 
     def limit_wheel_torque(self, wheel_torque_cmd: np.ndarray, dt: float) -> np.ndarray:
         """Clip to the torque limit, then so that no |h_i| ends the step past the momentum limit.
 
         h' = tau is constant over the step, so bounding tau by (+-L - h)/dt keeps |h| <= L
         exactly; a wheel already at the limit gets zero torque in the saturating direction.
+        With wheels, the applied torque (scale error, friction) is bounded the same way.
         """
         p = self.params
         tau = np.clip(
             np.asarray(wheel_torque_cmd, dtype=float), -p.wheel_torque_limit, p.wheel_torque_limit
         )
+        if self.wheels is not None:
+            tau = self.wheels.applied_torque(tau, self.h)
         lim = p.wheel_momentum_limit
         hi = np.maximum((lim - self.h) / dt, 0.0)
         lo = np.minimum((-lim - self.h) / dt, 0.0)
@@ -123,6 +133,8 @@ class SpacecraftDynamics:
         """
         tau = self.limit_wheel_torque(wheel_torque_cmd, dt)
         self.applied_wheel_torque = tau
+        if self.disturbance is not None:
+            self._held = self._disturbance + self.disturbance(self.t, self.q)
         a_tau = self.wheel_axes @ tau
         a_h = self.wheel_axes @ self.h
         ds = dt / self.substeps

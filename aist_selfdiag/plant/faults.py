@@ -13,7 +13,8 @@ scales the channel's white noise by factor. A star-tracker dropout publishes "no
 solution" (all-zero quaternion) samples.
 
 The events reach the fog and star_tracker nodes as the string-array parameter
-``faults.events`` (one ``key=value ...`` string per event). fault_report matches the
+``truth.faults.events`` (one ``key=value ...`` string per event), in the truth file only
+(the schedule is part of the truth). report.faults matches the
 events with the detections the self-diagnosis published on /diagnostics.
 """
 
@@ -30,7 +31,7 @@ from aist_selfdiag.runtime.config import ConfigError
 
 DEG = math.pi / 180.0
 DEG_H = DEG / 3600.0
-PARAM = 'faults.events'
+PARAM = 'truth.faults.events'  # plant only: the fault schedule is truth
 
 FOG_STUCK = 'fog_stuck'
 FOG_BIAS_JUMP = 'fog_bias_jump'
@@ -148,7 +149,7 @@ def _fault(e: Any, i: int, duration_s: float) -> FaultEvent:
 
 # --- the parameter the sensor nodes read --------------------------------------------------
 def to_param(events: Iterable[FaultEvent]) -> list[str]:
-    """``faults.events``: one ``key=value`` string per event (floats exact by repr)."""
+    """``truth.faults.events``: one ``key=value`` string per event (floats exact by repr)."""
     out = []
     for ev in events:
         out.append(' '.join(f'{k}={v!r}' if isinstance(v, float) else f'{k}={v}'
@@ -157,7 +158,7 @@ def to_param(events: Iterable[FaultEvent]) -> list[str]:
 
 
 def from_param(value: Any) -> tuple[FaultEvent, ...]:
-    """The events of a ``faults.events`` parameter (absent or empty: none)."""
+    """The events of a ``truth.faults.events`` parameter (absent or empty: none)."""
     if value is None or value == '' or (isinstance(value, (list, tuple)) and not value):
         return ()
     if isinstance(value, str) or not isinstance(value, (list, tuple)):

@@ -52,7 +52,8 @@ def build_outputs(out: Path) -> None:
     ctx = json.loads((out / CONTEXT).read_text())
     params = ctx['params']
     scenario = load_scenario(ctx['scenario'], num(params, 'controller.default_rate_deg_s'))
-    report = build_report(out / 'bag', params, scenario, wall_time_s=ctx['wall_time_s'],
+    report = build_report(out / 'bag', params, ctx.get('truth', {}), scenario,
+                          wall_time_s=ctx['wall_time_s'],
                           counts=ctx['counts'], phases=ctx['phases'],
                           verdicts=ctx['verdicts'])
     report['processes'] = {**ctx['processes'], 'report': own_usage(cpu0)}

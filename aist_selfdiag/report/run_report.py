@@ -16,7 +16,7 @@ from aist_selfdiag.report.mismatch import (
     mismatch_stats,
     turn_intervals,
 )
-from aist_selfdiag.runtime.config import truth_summary, vec
+from aist_selfdiag.runtime.config import vec
 
 STREAM_TOPICS = {
     '/fog/imu': 'imu',
@@ -100,10 +100,13 @@ def stage_mismatch(streams: Streams, topic: str, window: tuple[float, float],
                           turn_intervals(streams.phases, *window))
 
 
-def build_report(bag: Path, params: dict[str, Any], scenario, wall_time_s: float,
+def build_report(bag: Path, params: dict[str, Any], truth_params: dict[str, Any], scenario,
+                 wall_time_s: float,
                  counts: dict[str, Any], phases: list[dict],
                  verdicts: list[dict] | None = None) -> dict[str, Any]:
-    """Everything report.json holds for a live run."""
+    """Everything report.json holds for a live run (truth_params: the drawn truth.*)."""
+    from aist_selfdiag.plant.truth import truth_summary
+
     streams = read_streams(bag, STREAM_TOPICS)
     nominal = vec(params, 'fog.nominal_axes', 9).reshape(3, 3)
     full = (0.0, scenario.duration_s)
@@ -114,9 +117,10 @@ def build_report(bag: Path, params: dict[str, Any], scenario, wall_time_s: float
         mismatch['calibrated'] = stage_mismatch(streams, '/fog/imu_calibrated', post)
     if streams.get('/fog/rate_filtered')[0].size:
         mismatch['denoised'] = stage_mismatch(streams, '/fog/rate_filtered', post)
-    truth = truth_summary(params)
+    truth = truth_summary({**params, **truth_params})
     report: dict[str, Any] = {
         'scenario': scenario.name,
+        'knowledge': truth['profile'],
         'seed': int(params['sim.seed']),
         'sim_time_s': scenario.duration_s,
         'wall_time_s': wall_time_s,

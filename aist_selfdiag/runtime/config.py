@@ -7,24 +7,16 @@ so the same file is handed to every node with ``--params-file`` and read here wi
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import yaml
 
-from aist_selfdiag.plant.fog import FogParams
-
-if TYPE_CHECKING:  # the model modules load scipy's Rotation; the report needs none of them
-    from aist_selfdiag.onboard.control import ControllerParams
-    from aist_selfdiag.plant.dynamics import SpacecraftParams
-    from aist_selfdiag.plant.star_tracker import StarTrackerParams
-
-DEG = math.pi / 180.0
-ARCSEC = DEG / 3600.0
-DEG_H = DEG / 3600.0            # deg/h -> rad/s
-DEG_RT_H = DEG / 60.0           # deg/sqrt(h) -> rad/sqrt(s)
+from aist_selfdiag.common.orbit import CircularOrbit
+from aist_selfdiag.common.units import ARCSEC, DEG, DEG_H, DEG_RT_H  # noqa: F401 (re-exported)
 
 
 class ConfigError(ValueError):
@@ -93,11 +85,21 @@ def load_params(overlay: str | Path | None = None, **overrides: Any) -> dict[str
     return params
 
 
-def write_params_file(params: dict[str, Any], path: str | Path) -> None:
-    """Write a flat dict as a ROS params file every node can load."""
+def write_params_file(params: dict[str, Any], path: str | Path,
+                      sections: tuple[str, ...] = ('/**',)) -> None:
+    """Write a flat dict as a ROS params file: the same values in each node section
+    (``/**``: every node; ``/dynamics``: that node only)."""
     clean = {k: _plain(v) for k, v in sorted(params.items())}
-    Path(path).write_text(yaml.safe_dump({'/**': {'ros__parameters': clean}},
-                                         default_flow_style=None, sort_keys=False))
+    doc = {s: {'ros__parameters': clean} for s in sections}
+    Path(path).write_text(yaml.dump(doc, Dumper=_NoAliases, default_flow_style=None,
+                                    sort_keys=False))
+
+
+class _NoAliases(yaml.SafeDumper):
+    """Repeated values written out in full: rcl's params parser takes no YAML aliases."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
 
 
 def _plain(v: Any) -> Any:
@@ -140,65 +142,10 @@ def num(params: dict[str, Any], key: str) -> float:
     return x
 
 
-def spacecraft_params(p: dict[str, Any]) -> SpacecraftParams:
-    """Rigid body, orbit and wheels."""
-    from aist_selfdiag.plant.dynamics import SpacecraftParams
-
-    return SpacecraftParams(
-        inertia=vec(p, 'spacecraft.inertia', 9).reshape(3, 3),
-        wheel_axes=np.eye(3),
-        wheel_torque_limit=num(p, 'wheels.torque_limit_nm'),
-        wheel_momentum_limit=num(p, 'wheels.momentum_limit_nms'),
-        orbit_altitude_m=num(p, 'orbit.altitude_m'),
-        orbit_inclination_rad=num(p, 'orbit.inclination_deg') * DEG,
-        orbit_raan_rad=num(p, 'orbit.raan_deg') * DEG,
-        orbit_arg_lat0_rad=num(p, 'orbit.arg_latitude0_deg') * DEG,
-        gravity_gradient=bool(p['spacecraft.gravity_gradient']),
-        disturbance_torque_body=vec(p, 'spacecraft.disturbance_torque_nm', 3),
-    )
-
-
-def fog_params(p: dict[str, Any]) -> FogParams:
-    """The three FOGs, with the errors actually simulated."""
-    return FogParams(
-        nominal_axes=vec(p, 'fog.nominal_axes', 9).reshape(3, 3),
-        scale_factor_error=vec(p, 'fog.scale_factor_error', 3),
-        misalignment_rad=vec(p, 'fog.misalignment_rad', 6).reshape(3, 2),
-        bias_rad_s=vec(p, 'fog.bias_deg_h', 3) * DEG_H,
-        bias_instability_rad_s=vec(p, 'fog.bias_instability_deg_h', 3) * DEG_H,
-        bias_correlation_time_s=num(p, 'fog.bias_correlation_time_s'),
-        arw_rad_rt_s=vec(p, 'fog.arw_deg_rt_h', 3) * DEG_RT_H,
-        rate_hz=num(p, 'fog.rate_hz'),
-    )
-
-
-def star_tracker_params(p: dict[str, Any]) -> StarTrackerParams:
-    """Star tracker noise, rate and rate limit."""
-    from aist_selfdiag.plant.star_tracker import StarTrackerParams
-
-    b = vec(p, 'star_tracker.boresight_body', 3)
-    return StarTrackerParams(
-        boresight_body=b / np.linalg.norm(b),
-        sigma_cross_rad=num(p, 'star_tracker.sigma_cross_arcsec') * ARCSEC,
-        sigma_about_rad=num(p, 'star_tracker.sigma_about_arcsec') * ARCSEC,
-        rate_hz=num(p, 'star_tracker.rate_hz'),
-        max_rate_rad_s=num(p, 'star_tracker.max_rate_deg_s') * DEG,
-    )
-
-
-def controller_params(p: dict[str, Any]) -> ControllerParams:
-    """Attitude controller gains and limits."""
-    from aist_selfdiag.onboard.control import ControllerParams
-
-    return ControllerParams(
-        natural_frequency_rad_s=num(p, 'controller.natural_frequency_rad_s'),
-        damping=num(p, 'controller.damping'),
-        integral_time_s=num(p, 'controller.integral_time_s'),
-        max_accel_rad_s2=num(p, 'controller.max_accel_deg_s2') * DEG,
-        control_rate_hz=num(p, 'sim.control_rate_hz'),
-        torque_limit=num(p, 'wheels.torque_limit_nm'),
-        inertia=vec(p, 'spacecraft.inertia', 9).reshape(3, 3),
-    )
+def orbit_params(p: dict[str, Any]) -> CircularOrbit:
+    """The run's circular orbit (nominal: the orbit is known on board as well)."""
+    return CircularOrbit(num(p, 'orbit.altitude_m'), num(p, 'orbit.inclination_deg') * DEG,
+                         num(p, 'orbit.raan_deg') * DEG, num(p, 'orbit.arg_latitude0_deg') * DEG)
 
 
 class Timing:
@@ -237,22 +184,15 @@ def _period_ns(p: dict[str, Any], key: str) -> int:
     return int(round(period))
 
 
-def truth_summary(p: dict[str, Any]) -> dict[str, Any]:
-    """The sensor errors actually simulated, in the report's shape."""
-    from aist_selfdiag.common.geometry import sensitive_axes
+class RandomStream(IntEnum):
+    """The random streams of a run, each seeded from (master seed, its number)."""
 
-    f = fog_params(p)
-    return {
-        'scale_factor_error': f.scale_factor_error.tolist(),
-        'bias_rad_s': f.bias_rad_s.tolist(),
-        'axes_body': sensitive_axes(f.nominal_axes, f.misalignment_rad).tolist(),
-        'misalignment_rad': f.misalignment_rad.tolist(),
-        'bias_instability_rad_s': f.bias_instability_rad_s.tolist(),
-        'arw_rad_rt_s': f.arw_rad_rt_s.tolist(),
-        'noise_sigma_rad_s': (f.arw_rad_rt_s * math.sqrt(f.rate_hz)).tolist(),
-    }
+    FOG = 1              # FOG noise and bias wander (plant.fog)
+    STAR_TRACKER = 2     # star-tracker noise (plant.star_tracker)
+    DISPERSION = 3       # the drawn truth of the realistic profile (plant.dispersions)
+    WHEEL_SENSOR = 4     # noise on the reported wheel momentum (plant.wheels)
 
 
 def seed_sequence(p: dict[str, Any], stream: int) -> np.random.SeedSequence:
     """The random stream of one component: (master seed, stream id)."""
-    return np.random.SeedSequence([int(p.get('sim.seed', 1)), stream])
+    return np.random.SeedSequence([int(p.get('sim.seed', 1)), int(stream)])

@@ -22,16 +22,18 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from aist_selfdiag.onboard.nominal import nominal_fog
+from aist_selfdiag.plant.dispersions import draw_truth
 from aist_selfdiag.runtime import graph
 from aist_selfdiag.runtime.config import (
     DEG,
     ConfigError,
     Timing,
-    fog_params,
     load_params,
     num,
     write_params_file,
 )
+from aist_selfdiag.runtime.knowledge import PLANT_NODES, PROFILES, nominal_params
 from aist_selfdiag.runtime.processes import DomainLease, NodeProcess, wait_all
 from aist_selfdiag.runtime.scenario import Scenario, load_scenario, resolve_axis
 from aist_selfdiag.runtime.stamps import from_msg
@@ -74,6 +76,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help='replay: the star-tracker topic (geometry_msgs/QuaternionStamped)')
     ap.add_argument('--domain-id', type=int, default=None,
                     help='ROS_DOMAIN_ID to use (default: a free one)')
+    ap.add_argument('--knowledge', choices=PROFILES, default=None,
+                    help='realistic (default): the truth drawn per seed around the nominal '
+                         'values; ideal: the on-board software knows the plant exactly')
     ap.add_argument('--single-process', action='store_true',
                     help='run every node in one process (same topics, bag and results)')
     ap.add_argument('--no-progress', action='store_true', help='no progress display')
@@ -108,24 +113,36 @@ class GraphSession:
         self.stopping = False
         self._rss_sampled = 0.0
 
-    def start(self, lease: DomainLease, extra: dict[str, Any]) -> None:
+    def start(self, lease: DomainLease, extra: dict[str, Any],
+              truth: dict[str, Any] | None = None) -> None:
+        """Write OUT/params.yaml (nominal: every node) and OUT/truth.yaml (the drawn truth, in
+        sections for the plant nodes only), then start the node processes."""
         import rclpy
 
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / 'logs').mkdir(exist_ok=True)
-        p = dict(self.params)
+        p = nominal_params(self.params)
         p.update(extra)
         p['use_sim_time'] = True
         p['graph.nodes'] = list(self.nodes)
         params_file = self.out / 'params.yaml'
         write_params_file(p, params_file)
+        files = {name: [params_file] for name in self.nodes}
+        every = [params_file]
+        if truth:
+            truth_file = self.out / 'truth.yaml'
+            plant = tuple(n for n in self.nodes if n in PLANT_NODES)
+            write_params_file(truth, truth_file, sections=tuple(f'/{n}' for n in plant))
+            for n in plant:
+                files[n].append(truth_file)
+            every.append(truth_file)
         env = lease.env()
         if self.single_process:
-            self.procs.append(NodeProcess('graph', params_file, self.out / 'logs', env,
+            self.procs.append(NodeProcess('graph', every, self.out / 'logs', env,
                                           composed=self.nodes))
         else:
             for name in self.nodes:
-                self.procs.append(NodeProcess(name, params_file, self.out / 'logs', env))
+                self.procs.append(NodeProcess(name, files[name], self.out / 'logs', env))
         os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID',
                                                 'ROS_AUTOMATIC_DISCOVERY_RANGE',
                                                 'RMW_IMPLEMENTATION')})
@@ -255,11 +272,12 @@ class GraphSession:
             self.spin(0.2)
 
     def usage(self) -> dict[str, Any]:
-        """CPU seconds and peak RSS of every process of the run."""
+        """CPU seconds, peak RSS and the parameter files of every process of the run."""
         import resource
 
         own = resource.getrusage(resource.RUSAGE_SELF)
-        out = {p.name: {**(p.usage or {}), 'max_rss_mb': p.peak_rss_mb} for p in self.procs}
+        out = {p.name: {**(p.usage or {}), 'max_rss_mb': p.peak_rss_mb,
+                        'params_files': [f.name for f in p.params_files]} for p in self.procs}
         for p in self.procs:
             if p.start_cpu_s is not None:
                 out[p.name]['start_cpu_s'] = p.start_cpu_s
@@ -301,7 +319,10 @@ class LiveRun:
         self.scenario_spec = args.scenario
         self.scenario: Scenario = load_scenario(
             args.scenario, num(self.params, 'controller.default_rate_deg_s'))
-        fog_params(self.params)  # validates the FOG block before anything starts
+        nominal_fog(self.params)  # validates the FOG block before anything starts
+        self.profile = (getattr(args, 'knowledge', None) or self.scenario.knowledge
+                        or str(self.params['knowledge.profile']))
+        self.truth = draw_truth(self.params, self.profile)
         self.out = args.out or default_out()
         self.bag = self.out / 'bag'
         if self.bag.exists():
@@ -319,9 +340,12 @@ class LiveRun:
 
         s = self.session
         extra: dict[str, Any] = {'recorder.bag_path': str(self.bag.resolve())}
+        truth = dict(self.truth)
         if self.scenario.faults:
-            extra[PARAM] = to_param(self.scenario.faults)
-        s.start(lease, extra)
+            truth[PARAM] = to_param(self.scenario.faults)
+        if truth['truth.disturbances.enabled']:
+            truth['truth.environment.table'] = str(self.tabulate_environment())
+        s.start(lease, extra, truth)
         s.wait_ready()
         progress = Progress(self.scenario.duration_s, self.show_progress)
         wall0 = time.monotonic()
@@ -334,11 +358,29 @@ class LiveRun:
         counts = s.collect_counts({'/maneuver/plan': self.plans_sent})
         return {'wall_s': wall, 'counts': counts}
 
+    def tabulate_environment(self) -> Path:
+        """OUT/environment.npz: the environment along the orbit (plant.environment), built
+        in a child process (its libraries load pandas, which no node needs)."""
+        out = self.out / 'environment.npz'
+        inputs = self.out / 'logs' / 'environment_inputs.yaml'
+        inputs.parent.mkdir(parents=True, exist_ok=True)
+        write_params_file({**self.params, **self.truth}, inputs)
+        proc = subprocess.run(
+            [sys.executable, '-m', 'aist_selfdiag.plant.environment', str(inputs),
+             repr(float(self.scenario.duration_s)), str(out)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            text=True)
+        if proc.returncode != 0:
+            lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+            raise RunFailed('environment table: ' + (lines[-1] if lines else
+                                                     f'exit {proc.returncode}'))
+        return out.resolve()
+
     def send_plan(self, index: int) -> None:
         from aist_selfdiag.runtime import wire
 
         ph = self.scenario.phases[index]
-        nominal = fog_params(self.params).nominal_axes
+        nominal = nominal_fog(self.params).nominal_axes
         axes_used = []
         slews = []
         for sl in ph.slews:
@@ -352,7 +394,8 @@ class LiveRun:
             header=wire.Header(stamp=wire.stamp(int(round(ph.start_s * 1e9))),
                                frame_id='body'),
             phase=ph.name, phase_index=index, t_start=ph.start_s, t_end=ph.end_s,
-            start_delay_s=ph.start_delay_s, slews=slews)
+            start_delay_s=ph.start_delay_s, slews=slews,
+            apply_calibration=bool(ph.apply_calibration))
         self.session.plan_pub.publish(wire.to_bytes(plan))
         self.plans_sent += 1
         self.phase_log.append({'name': ph.name, 'start_s': ph.start_s, 'end_s': ph.end_s,
@@ -415,7 +458,7 @@ class LiveRun:
         from aist_selfdiag.runtime.scenario import scenario_path
 
         write_context(self.out, {
-            'params': self.params,
+            'params': self.params, 'truth': self.truth,
             'scenario': str(scenario_path(self.scenario_spec).resolve()),
             'wall_time_s': result['wall_s'], 'counts': result['counts'],
             'phases': self.phase_log, 'verdicts': self.verdicts,
@@ -437,7 +480,7 @@ class ReplayRun:
 
         self.params = load_params(args.params)
         validate_params(self.params)
-        fog_params(self.params)
+        nominal_fog(self.params)
         self.bag_path = args.replay
         self.imu_topic, self.attitude_topic = args.imu_topic, args.attitude_topic
         self.bag = open_bag(args.replay)

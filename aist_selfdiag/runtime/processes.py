@@ -50,18 +50,26 @@ class DomainLease:
 class NodeProcess:
     """One node of the graph in its own Python process."""
 
-    def __init__(self, name: str, params_file: Path, log_dir: Path, env: dict[str, str],
-                 composed: tuple[str, ...] = ()):
-        """Node ``name`` in its own process; with composed, those nodes in one (``name``)."""
+    def __init__(self, name: str, params_files: Path | list[Path], log_dir: Path,
+                 env: dict[str, str], composed: tuple[str, ...] = ()):
+        """Node ``name`` in its own process; with composed, those nodes in one (``name``).
+
+        params_files: one ROS params file or several, loaded in order (the nominal
+        parameters, then for plant nodes the truth file).
+        """
         self.name = name
         self.log_path = log_dir / f'{name}.log'
         self._log = open(self.log_path, 'w')  # noqa: SIM115 - lives as long as the child
+        files = [params_files] if isinstance(params_files, Path) else list(params_files)
+        self.params_files = files
+        args = [a for f in files for a in ('--params-file', str(f))]
         if composed:
             cmd = [sys.executable, '-m', 'aist_selfdiag.runtime.composed', ','.join(composed),
-                   '--ros-args', '--params-file', str(params_file)]
+                   '--ros-args', *args]
         else:
-            cmd = [sys.executable, '-m', f'aist_selfdiag.nodes.{name}', '--ros-args',
-                   '--params-file', str(params_file), '-r', f'__node:={name}']
+            cmd = [sys.executable, '-m', f'aist_selfdiag.nodes.{name}', '--ros-args', *args,
+                   '-r', f'__node:={name}']
+        self.cmd = cmd
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env)
         self.pid = self.proc.pid

@@ -11,12 +11,13 @@ from typing import Any
 
 from aist_selfdiag.plant.faults import FaultEvent, parse_faults
 from aist_selfdiag.runtime.config import ConfigError, read_yaml
+from aist_selfdiag.runtime.knowledge import PROFILES
 
 AXES = {'X': (1.0, 0.0, 0.0), 'Y': (0.0, 1.0, 0.0), 'Z': (0.0, 0.0, 1.0)}
 PHASE_KEYS = {'name', 'start_s', 'end_s', 'start_delay_s', 'slews', 'fallback_axis',
               'apply_calibration'}
 SLEW_KEYS = {'kind', 'axis', 'angle_deg', 'rate_deg_s', 'dwell_s'}
-SCENARIO_KEYS = {'name', 'description', 'duration_s', 'phases', 'faults'}
+SCENARIO_KEYS = {'name', 'description', 'duration_s', 'phases', 'faults', 'knowledge'}
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,7 @@ class Scenario:
     description: str = ''
     source: str = field(default='', compare=False)
     faults: tuple[FaultEvent, ...] = ()
+    knowledge: str | None = None  # the knowledge profile the scenario asks for
 
 
 def scenario_path(name_or_file: str) -> Path:
@@ -94,9 +96,14 @@ def load_scenario(name_or_file: str, default_rate_deg_s: float = 1.0) -> Scenari
     if not abs(duration - t) <= 1e-9:
         raise ConfigError(f'scenario {path}: duration_s {duration:g} differs from the end '
                           f'of the last phase {t:g}')
+    knowledge = doc.get('knowledge')
+    if knowledge is not None and knowledge not in PROFILES:
+        raise ConfigError(f'scenario {path}: knowledge must be one of {", ".join(PROFILES)}, '
+                          f'not {knowledge!r}')
     return Scenario(name=str(doc.get('name', path.stem)), duration_s=duration,
                     phases=tuple(phases), description=str(doc.get('description', '')),
-                    source=str(path), faults=parse_faults(doc.get('faults'), duration))
+                    source=str(path), faults=parse_faults(doc.get('faults'), duration),
+                    knowledge=knowledge)
 
 
 def _phase(ph: Any, i: int, t_prev: float, default_rate: float) -> Phase:

@@ -20,12 +20,20 @@ from rclpy.parameter import Parameter
 
 from aist_selfdiag.runtime import graph, wire
 from aist_selfdiag.runtime.config import ConfigError
+from aist_selfdiag.runtime.knowledge import is_truth_key
 from aist_selfdiag.runtime.lean_executor import LeanExecutor
 from aist_selfdiag_msgs.msg import NodeReport, SimCommand, SimStatus
 
 
 class SimNode(Node):
-    """Base of every node in the graph; subclasses create topics, then call ``start()``."""
+    """Base of every node in the graph; subclasses create topics, then call ``start()``.
+
+    ``side`` says which side of the knowledge boundary a node is on (DESIGN 4a): 'plant'
+    (may read the drawn truth), 'onboard' (flight software: refuses to start with any
+    truth parameter) or 'ground' (recorder, player).
+    """
+
+    side = 'ground'
 
     def __init__(self, name: str):
         super().__init__(
@@ -39,6 +47,12 @@ class SimNode(Node):
         self.params: dict[str, Any] = {
             k: p.value for k, p in self.get_parameters_by_prefix('').items()
         }
+        if self.side == 'onboard':
+            leaked = sorted(k for k in self.params if is_truth_key(k))
+            if leaked:
+                raise ConfigError(f'on-board node {name} was given the truth parameter '
+                                  f'{leaked[0]} ({len(leaked)} in all); it may see only '
+                                  'nominal parameters')
         nodes = self.params.get('graph.nodes') or list(graph.LIVE_NODES)
         self.graph_nodes: tuple[str, ...] = tuple(nodes)
         self.counts: dict[str, int] = {}

@@ -15,12 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from aist_selfdiag.common.orbit import parse_epoch
 from aist_selfdiag.runtime.config import (
     ConfigError,
     Timing,
     default_params_path,
     read_params_file,
 )
+from aist_selfdiag.runtime.knowledge import PROFILES
 
 INT64 = 2**63
 SYMMETRY_TOL = 1e-6      # |J - J^T| relative to the largest |J| entry
@@ -33,13 +35,12 @@ PLURAL = {'a number': 'numbers', 'a string': 'strings', 'true or false': 'true/f
 VECTORS = {
     'spacecraft.inertia': 9,
     'spacecraft.initial_attitude_xyzw': 4,
-    'spacecraft.initial_rate_deg_s': 3,
-    'spacecraft.disturbance_torque_nm': 3,
-    'wheels.initial_momentum_nms': 3,
+    'plant.spacecraft.initial_rate_deg_s': 3,
+    'plant.wheels.initial_momentum_nms': 3,
     'fog.nominal_axes': 9,
-    'fog.scale_factor_error': 3,
-    'fog.misalignment_rad': 6,
-    'fog.bias_deg_h': 3,
+    'plant.fog.scale_factor_error': 3,
+    'plant.fog.misalignment_rad': 6,
+    'plant.fog.bias_deg_h': 3,
     'fog.bias_instability_deg_h': 3,
     'fog.arw_deg_rt_h': 3,
     'star_tracker.boresight_body': 3,
@@ -53,9 +54,15 @@ POSITIVE = (
     'diagnosis.mismatch_warn_deg_s', 'diagnosis.noise_warn_ratio', 'replay.window_s',
     'diagnosis.fault_stuck_s', 'diagnosis.fault_noise_window_s', 'diagnosis.fault_noise_ratio',
     'diagnosis.fault_jump_window_s', 'diagnosis.fault_jump_deg_h', 'diagnosis.st_dropout_s',
-    'calibrator.fault_history_s',
+    'calibrator.fault_history_s', 'controller.calibration_latency_s',
+    'plant.environment.table_step_s', 'plant.environment.f107_sfu',
+    'plant.disturbances.drag_area_m2', 'plant.disturbances.drag_coefficient',
+    'plant.disturbances.srp_area_m2',
 )
 NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
+                'plant.wheels.friction_coulomb_nm', 'plant.wheels.friction_viscous_nm_per_nms',
+                'plant.wheels.momentum_quantum_nms', 'plant.environment.ap',
+                'plant.disturbances.srp_reflectivity',
                 'sim.follower_batch_ms',
                 'diagnosis.fault_stuck_tolerance', 'diagnosis.fault_jump_rate_allowance')
 ON_FOG_GRID = ('sim.follower_status_period_s', 'noise.estimate_period_s',
@@ -93,15 +100,36 @@ def validate_params(params: dict[str, Any]) -> None:
     for key in ('spacecraft.initial_attitude_xyzw', 'star_tracker.boresight_body'):
         if np.linalg.norm(_vector(params, key, VECTORS[key])) < 1e-9:
             raise ConfigError(f'parameter {key} must not be zero')
-    k = _vector(params, 'fog.scale_factor_error', 3)
+    k = _vector(params, 'plant.fog.scale_factor_error', 3)
     if np.any(k <= -1.0):
-        raise ConfigError('parameter fog.scale_factor_error: every value must be above -1 '
+        raise ConfigError('parameter plant.fog.scale_factor_error: every value must be above -1 '
                           '(the scale factor 1 + k must be positive)')
-    h0 = _vector(params, 'wheels.initial_momentum_nms', 3)
+    h0 = _vector(params, 'plant.wheels.initial_momentum_nms', 3)
     limit = _number(params, 'wheels.momentum_limit_nms')
     if np.any(np.abs(h0) > limit):
-        raise ConfigError(f'parameter wheels.initial_momentum_nms: |h| above '
+        raise ConfigError(f'parameter plant.wheels.initial_momentum_nms: |h| above '
                           f'wheels.momentum_limit_nms ({limit:g} N m s)')
+    _check_knowledge(params)
+
+
+def _check_knowledge(params: dict[str, Any]) -> None:
+    """The profile's name, every dispersion zero or more, the epoch, the latency."""
+    profile = params.get('knowledge.profile')
+    if profile not in PROFILES:
+        raise ConfigError(f'parameter knowledge.profile must be one of {", ".join(PROFILES)}, '
+                          f'not {profile!r}')
+    for key in sorted(k for k in params if k.startswith('dispersion.')):
+        _at_least(params, key, 0.0, strict=False)
+    try:
+        parse_epoch(params['orbit.epoch_utc'])
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError('parameter orbit.epoch_utc must be an ISO 8601 date and time, e.g. '
+                          "'2024-06-21T10:30:00'") from None
+    latency = _number(params, 'controller.calibration_latency_s')
+    period = 1.0 / _number(params, 'sim.control_rate_hz')
+    if latency < period:
+        raise ConfigError(f'parameter controller.calibration_latency_s must be at least one '
+                          f'control period ({period:g} s), has {latency:g}')
 
 
 def _kind(v: Any) -> str:

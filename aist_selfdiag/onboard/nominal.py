@@ -1,0 +1,111 @@
+"""What the flight software is told: typed views of the nominal parameters.
+
+Design inertia, the nominal FOG mounting and the datasheet noise of the FOGs and the star
+tracker, the wheel limits and the controller's design values. Built from the nominal
+parameters only (names outside plant.*, dispersion.*, knowledge.*, truth.*), so nothing
+here can carry the plant's truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from aist_selfdiag.common.units import ARCSEC, DEG, DEG_H, DEG_RT_H
+from aist_selfdiag.onboard.control import ControllerParams
+from aist_selfdiag.onboard.diagnosis import DiagnosisThresholds
+from aist_selfdiag.onboard.faults import FaultThresholds
+from aist_selfdiag.runtime.config import num, vec
+
+
+@dataclass(frozen=True)
+class NominalFog:
+    """The FOG triad as the datasheet and the mounting drawing give it."""
+
+    nominal_axes: np.ndarray            # (3, 3) rows e0_i, body frame
+    rate_hz: float                      # output rate, Hz
+    arw_rad_rt_s: np.ndarray            # (3,) datasheet angle random walk, rad/sqrt(s)
+    bias_instability_rad_s: np.ndarray  # (3,) datasheet Gauss-Markov 1-sigma, rad/s
+    bias_correlation_time_s: float      # datasheet correlation time, s
+
+    def sigma_per_sample(self, dt_s: float) -> np.ndarray:
+        """Datasheet white-noise 1-sigma (3,) of one reading averaged over dt_s, rad/s."""
+        return self.arw_rad_rt_s / math.sqrt(dt_s)
+
+
+@dataclass(frozen=True)
+class NominalStarTracker:
+    """The star tracker as its datasheet gives it."""
+
+    boresight_body: np.ndarray          # (3,) unit, body frame
+    sigma_cross_rad: float              # 1-sigma across the boresight, rad
+    sigma_about_rad: float              # 1-sigma about the boresight, rad
+    rate_hz: float
+    max_rate_rad_s: float               # no solution above this body rate
+
+
+def nominal_fog(p: dict[str, Any]) -> NominalFog:
+    """The nominal FOG view of the parameters."""
+    return NominalFog(
+        nominal_axes=vec(p, 'fog.nominal_axes', 9).reshape(3, 3),
+        rate_hz=num(p, 'fog.rate_hz'),
+        arw_rad_rt_s=vec(p, 'fog.arw_deg_rt_h', 3) * DEG_RT_H,
+        bias_instability_rad_s=vec(p, 'fog.bias_instability_deg_h', 3) * DEG_H,
+        bias_correlation_time_s=num(p, 'fog.bias_correlation_time_s'),
+    )
+
+
+def nominal_star_tracker(p: dict[str, Any]) -> NominalStarTracker:
+    """The nominal star-tracker view of the parameters."""
+    b = vec(p, 'star_tracker.boresight_body', 3)
+    return NominalStarTracker(
+        boresight_body=b / np.linalg.norm(b),
+        sigma_cross_rad=num(p, 'star_tracker.sigma_cross_arcsec') * ARCSEC,
+        sigma_about_rad=num(p, 'star_tracker.sigma_about_arcsec') * ARCSEC,
+        rate_hz=num(p, 'star_tracker.rate_hz'),
+        max_rate_rad_s=num(p, 'star_tracker.max_rate_deg_s') * DEG,
+    )
+
+
+def design_inertia(p: dict[str, Any]) -> np.ndarray:
+    """The design inertia tensor (3, 3), kg m^2, body frame."""
+    return vec(p, 'spacecraft.inertia', 9).reshape(3, 3)
+
+
+def controller_params(p: dict[str, Any]) -> ControllerParams:
+    """Attitude controller gains and limits, with the design inertia."""
+    return ControllerParams(
+        natural_frequency_rad_s=num(p, 'controller.natural_frequency_rad_s'),
+        damping=num(p, 'controller.damping'),
+        integral_time_s=num(p, 'controller.integral_time_s'),
+        max_accel_rad_s2=num(p, 'controller.max_accel_deg_s2') * DEG,
+        control_rate_hz=num(p, 'sim.control_rate_hz'),
+        torque_limit=num(p, 'wheels.torque_limit_nm'),
+        inertia=design_inertia(p),
+    )
+
+
+def diagnosis_thresholds(p: dict[str, Any]) -> DiagnosisThresholds:
+    """Self-diagnosis limits from the parameters."""
+    return DiagnosisThresholds(
+        mismatch_warn_rad_s=num(p, 'diagnosis.mismatch_warn_deg_s') * DEG,
+        mismatch_error_rad_s=num(p, 'diagnosis.mismatch_error_deg_s') * DEG,
+        noise_warn_ratio=num(p, 'diagnosis.noise_warn_ratio'),
+        noise_error_ratio=num(p, 'diagnosis.noise_error_ratio'),
+        min_segment_s=num(p, 'diagnosis.min_segment_s'))
+
+
+def fault_thresholds(p: dict[str, Any]) -> FaultThresholds:
+    """Sensor-fault checks from the parameters."""
+    return FaultThresholds(
+        stuck_s=num(p, 'diagnosis.fault_stuck_s'),
+        stuck_tolerance=num(p, 'diagnosis.fault_stuck_tolerance'),
+        noise_window_s=num(p, 'diagnosis.fault_noise_window_s'),
+        noise_ratio=num(p, 'diagnosis.fault_noise_ratio'),
+        jump_window_s=num(p, 'diagnosis.fault_jump_window_s'),
+        jump_rad_s=num(p, 'diagnosis.fault_jump_deg_h') * DEG_H,
+        jump_rate_allowance=num(p, 'diagnosis.fault_jump_rate_allowance'),
+        st_dropout_s=num(p, 'diagnosis.st_dropout_s'))

@@ -1,0 +1,77 @@
+"""The body rate the attitude controller flies on, from the raw FOG readings.
+
+Before a calibration is applied it is the readings through the nominal axes,
+w = E0^-1 y; once one is applied, w = G^-1 (y - b) with that calibration's measurement
+matrix G and bias b (DESIGN 5: the calibration reaches the spacecraft). A channel that the
+fault checks find faulty is replaced by what the calibration in use expects of it from the
+star tracker's body rate: y_j = G_j w_st + b_j, w_st from the recent valid attitudes
+(onboard.calibration.AttitudeRate), so a stuck gyro does not remove the rate damping
+about its axis.
+
+The fault checks are onboard.faults.FaultDetector with the self-diagnosis' thresholds, fed
+with the same raw samples in the same stamp order as the calibrator's, so the controller
+withdraws a channel at the same sample the self-diagnosis does, without waiting for a
+message. Rates rad/s (readings along each FOG's axis, body rate in the body frame);
+quaternions (x, y, z, w), body in ECI; times integer ns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from aist_selfdiag.common.quaternion import check_quaternion
+from aist_selfdiag.onboard.calibration.estimate import AttitudeRate
+from aist_selfdiag.onboard.faults import Fault, FaultDetector
+
+
+class BodyRateSource:
+    """Stream raw samples in stamp order (gyro before star tracker at equal stamps).
+
+    nominal_axes: (3, 3) rows e0_i, body frame. detector: the fault checks. st_cov: (3, 3)
+    body-frame covariance of the star tracker's attitude error, rad^2 (its datasheet).
+    window_s: span of star-tracker attitudes the replacement rate is taken over, s.
+    """
+
+    def __init__(self, nominal_axes: np.ndarray, detector: FaultDetector,
+                 st_cov: np.ndarray, window_s: float = 1.0) -> None:
+        self.nominal_axes = np.asarray(nominal_axes, dtype=float)
+        self.detector = detector
+        self.reference = AttitudeRate(st_cov, window_s)
+        self.matrix = self.nominal_axes.copy()  # G in use
+        self.bias = np.zeros(3)                 # b in use, rad/s
+        self._g_inv = np.linalg.inv(self.matrix)
+        self.applied_ns: int | None = None      # stamp of the calibration in use
+        self.excluded: dict[int, Fault] = {}    # channel -> the fault that withdrew it
+
+    def apply(self, measurement_matrix: np.ndarray, bias_rad_s: np.ndarray, t_ns: int) -> None:
+        """Fly on this calibration from now on (reading = G w + b)."""
+        self.matrix = np.asarray(measurement_matrix, dtype=float).reshape(3, 3)
+        self.bias = np.asarray(bias_rad_s, dtype=float).reshape(3)
+        self._g_inv = np.linalg.inv(self.matrix)
+        self.applied_ns = int(t_ns)
+
+    def add_star_tracker(self, t_ns: int, q: np.ndarray) -> list[Fault]:
+        """One star-tracker sample (all-zero: no solution); returns the faults it decided."""
+        found = self.detector.add_star_tracker(t_ns, q)
+        qn, _ = check_quaternion(q)
+        if qn is not None:
+            self.reference.add(int(t_ns), qn)
+        self._withdraw(found)
+        return found
+
+    def add_gyro(self, t_ns: int, reading: np.ndarray) -> tuple[np.ndarray, list[Fault]]:
+        """One raw reading (3,) rad/s: (body rate (3,) rad/s, faults decided by it)."""
+        found = self.detector.add_gyro(t_ns, reading)
+        self._withdraw(found)
+        y = np.asarray(reading, dtype=float)
+        if self.excluded:
+            y = y.copy()
+            w_st = self.reference.rate
+            for j in self.excluded:
+                y[j] = self.matrix[j] @ w_st + self.bias[j]
+        return self._g_inv @ (y - self.bias), found
+
+    def _withdraw(self, faults: list[Fault]) -> None:
+        for f in faults:
+            if f.channel is not None and f.channel not in self.excluded:
+                self.excluded[f.channel] = f
