@@ -8,9 +8,9 @@ from conftest import run_all
 
 OVERLAY = """/**:
   ros__parameters:
-    fog.scale_factor_error: [4.0e-3, 5.0e-4, 8.0e-4]
-    fog.misalignment_rad: [2.0e-4, -2.0e-4, 2.0e-4, 2.0e-4, -2.0e-4, 2.0e-4]
-    fog.bias_deg_h: [3.0, -1.0, 1.0]
+    plant.fog.scale_factor_error: [4.0e-3, 5.0e-4, 8.0e-4]
+    plant.fog.misalignment_rad: [2.0e-4, -2.0e-4, 2.0e-4, 2.0e-4, -2.0e-4, 2.0e-4]
+    plant.fog.bias_deg_h: [3.0, -1.0, 1.0]
 """
 
 

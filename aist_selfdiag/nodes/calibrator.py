@@ -37,6 +37,7 @@ from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import Imu
 
 from aist_selfdiag.common.quaternion import check_quaternion
+from aist_selfdiag.common.units import ARCSEC, DEG_RT_H
 from aist_selfdiag.onboard.calibration import (
     CalibrationEstimate,
     LsqCalibrator,
@@ -56,6 +57,7 @@ from aist_selfdiag.onboard.faults import (
     Fault,
     FaultDetector,
 )
+from aist_selfdiag.onboard.noise_levels import GyroNoiseMeter
 from aist_selfdiag.onboard.nominal import (
     diagnosis_thresholds,
     fault_thresholds,
@@ -100,6 +102,8 @@ class CalibratorNode(SimNode):
                                     num(p, 'calibrator.fault_history_s'))
         # Datasheet noise of one reading at the data's own rate (a replayed bag's may differ).
         self.sigma_datasheet = fog.sigma_per_sample(self.dt)
+        self.arw_datasheet = fog.arw_rad_rt_s
+        self.noise_meter = GyroNoiseMeter(self.dt)
         self.monitor = ChannelMonitor(fog.nominal_axes, self.sigma_datasheet,
                                       diagnosis_thresholds(p))
         self.faults = FaultDetector(fog.nominal_axes, self.sigma_datasheet, self.dt,
@@ -291,8 +295,12 @@ class CalibratorNode(SimNode):
 
     def handle_gyro(self, t: int, reading: np.ndarray) -> None:
         self.now_ns = t
+        n_warnings = len(self.faults.warnings)
         for fault in self.faults.add_gyro(t, reading):
             self.on_fault(fault, t)
+        if len(self.faults.warnings) > n_warnings:
+            self.on_noise_mismatch(self.faults.warnings[n_warnings:], t)
+        self.noise_meter.add(reading)
         self.guard.call(t, 'add_gyro', t, reading, self.dt)
         used = self._used_reading(reading)
         body = self.g_inv @ (used - self.applied.bias_rad_s)
@@ -313,6 +321,7 @@ class CalibratorNode(SimNode):
         if self.detector is not None:
             self.detector.add_gyro(t, used, self.dt)
         if self._due('diagnostics', t, self.diag_ns):
+            self.follow_noise_levels(t)
             self.publish_diagnostics(t)
         if self._due('result', t, self.result_ns):
             if self.is_applied and self.tracking:
@@ -391,6 +400,30 @@ class CalibratorNode(SimNode):
                 self.publish_diagnostics(t)
                 self.send_status('synced', seq, t)
 
+    def follow_noise_levels(self, t: int) -> None:
+        """Both estimators use the noise levels measured so far (formula (11) on the gyros'
+        second differences and on the star-tracker innovations), not the datasheet's."""
+        arw = self.noise_meter.arw()
+        st = self.lsq.measured_star_tracker_sigma()
+        if arw is None and st is None:
+            return
+        cross, about = (None, None) if st is None else st
+        self.guard.call(t, 'set_noise', arw, cross, about)
+
+    def on_noise_mismatch(self, warnings: list, t: int) -> None:
+        """A channel noisier than configured from its first window: say so once, judge it
+        against its measured level from now on."""
+        self.monitor.sigma_ref = self.faults.reference.copy()
+        for w in warnings:
+            measured = w.measured_sigma_rad_s * math.sqrt(self.dt) / DEG_RT_H
+            configured = w.configured_sigma_rad_s * math.sqrt(self.dt) / DEG_RT_H
+            self.get_logger().warning(
+                f'FOG {w.channel + 1} is {w.ratio:.1f}x noisier than configured from its '
+                f'first window: measured ARW {measured:.4g} deg/sqrt(h), configured '
+                f'{configured:.4g} (set fog.arw_deg_rt_h); the estimators use the measured level')
+        if t != self.checkpoint_ns:
+            self.publish_diagnostics(t)
+
     def apply(self, estimate: CalibrationEstimate) -> None:
         """Correct the following samples with this estimate."""
         self.applied = estimate
@@ -400,7 +433,7 @@ class CalibratorNode(SimNode):
     def publish_results(self, t: int) -> None:
         for est, applied in ((self.paper.estimate(), False),
                              (self.lsq.estimate(), self.is_applied)):
-            self.pub_result(result_message(est, t, 'live', applied))
+            self.pub_result(result_message(est.reported(), t, 'live', applied))
 
     def publish_diagnostics(self, t: int) -> None:
         lsq = self.lsq.estimate()
@@ -427,7 +460,17 @@ class CalibratorNode(SimNode):
                 'fault': 'none' if fault is None else fault.kind,
                 'fault_onset_s': '' if fault is None else _time(fault.onset_ns),
                 'fault_detected_s': '' if fault is None else _time(fault.detected_ns),
+                'fault_statistic': '' if fault is None else fault.statistic,
+                'configured_arw_deg_rt_h': self.arw_datasheet[i] / DEG_RT_H,
+                'arw_in_use_deg_rt_h': float(self.lsq.arw[i]) / DEG_RT_H,
             }
+            warning = next((w for w in self.faults.warnings if w.channel == i), None)
+            if warning is not None:
+                values.update({
+                    'warning': warning.kind, 'warning_s': _time(warning.t_ns),
+                    'warning_ratio': warning.ratio,
+                    'measured_arw_deg_rt_h':
+                        warning.measured_sigma_rad_s * math.sqrt(self.dt) / DEG_RT_H})
             statuses.append(_status(level, f'fog/channel_{i + 1}', message, f'FOG{i + 1}',
                                     values))
         statuses.append(self._star_tracker_status())
@@ -453,6 +496,8 @@ class CalibratorNode(SimNode):
         values = {
             'last_valid_s': '' if t_valid is None else _time(t_valid),
             'dropouts': len(self.faults.dropouts),
+            'sigma_cross_in_use_arcsec': self.lsq.star_tracker_sigma[0] / ARCSEC,
+            'sigma_about_in_use_arcsec': self.lsq.star_tracker_sigma[1] / ARCSEC,
             'dropout_last_valid_s': '' if last is None else _time(last.onset_ns),
             'dropout_detected_s': '' if last is None else _time(last.detected_ns),
             'dropout_end_s': '' if last is None or last.end_ns is None else _time(last.end_ns),

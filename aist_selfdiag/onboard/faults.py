@@ -6,10 +6,14 @@ it decided and the earliest time the fault can have begun (its onset bound):
 - stuck: a channel's reading unchanged (within stuck_tolerance x its datasheet sigma) over
   stuck_s; onset = the first of the unchanged samples. Latency: stuck_s.
 - noise: the robust sigma (1.4826 MAD of second differences / sqrt 6, as ChannelMonitor)
-  of the last noise_window_s of samples at least noise_ratio x the datasheet sigma,
+  of the last noise_window_s of samples at least noise_ratio x the reference sigma,
   checked every noise_check_samples; onset = the window's start. Latency: at most the
   window (plus one check period) for an increase by a factor of 5 or more (the median
-  crosses once about 71 % of the window is noisy at x5, 57 % at x10).
+  crosses once about 71 % of the window is noisy at x5, 57 % at x10). The reference is
+  the datasheet sigma at the data's own rate, unless the first full window already
+  measures mismatch_ratio x that or more: a configuration mismatch, not a fault. It is
+  then a NoiseMismatch warning (measured and configured sigma), and the measured level
+  becomes the channel's reference. No fault's onset lies before the first sample.
 - bias_jump: the channel's mean mismatch against the star tracker, from a straight-line
   fit of (integrated reading - star-tracker angle about the nominal axis) over every
   valid sample of consecutive jump_window_s windows on the time grid, changed between
@@ -56,6 +60,7 @@ class FaultThresholds:
     stuck_tolerance: float = 1e-3          # x datasheet sigma
     noise_window_s: float = 10.0
     noise_ratio: float = 3.0
+    mismatch_ratio: float = 1.5            # first window above the datasheet by this: a warning
     noise_check_samples: int = 5
     jump_window_s: float = 10.0
     jump_rad_s: float = 20.0 * DEG_H
@@ -73,6 +78,21 @@ class Fault:
     detected_ns: int     # the stamp of the sample that decided it
     statistic: float     # stuck: samples; noise: sigma ratio; jump: rad/s; dropout: s
     end_ns: int | None = None  # a dropout's end (next valid attitude)
+
+
+@dataclass(frozen=True)
+class NoiseMismatch:
+    """A channel noisier than configured from its first window: a configuration mismatch.
+
+    Not a fault: the noise check then judges the channel against its measured level.
+    """
+
+    channel: int
+    t_ns: int                  # the sample that decided it (end of the first window)
+    ratio: float               # measured / configured sigma
+    measured_sigma_rad_s: float
+    configured_sigma_rad_s: float
+    kind: str = 'noise_mismatch'
 
 
 @dataclass
@@ -108,6 +128,10 @@ class FaultDetector:
         self.window_ns = int(round(th.jump_window_s * 1e9))
         self.dropout_ns = int(round(th.st_dropout_s * 1e9))
         self.faults: dict[int, Fault] = {}      # per channel, latched
+        self.warnings: list[NoiseMismatch] = []  # configuration mismatches found
+        self.reference = self.sigma.copy()      # what the noise check compares with
+        self._baseline_done = False
+        self._t_first: int | None = None        # first sample of any stream
         self.dropouts: list[Fault] = []         # star tracker, in order
         self.dropout: Fault | None = None       # the one in progress
         self._tol = (th.stuck_tolerance * self.sigma).tolist()
@@ -139,6 +163,8 @@ class FaultDetector:
         return self._t_valid if self._has_valid else None
 
     def _declare(self, kind: str, ch: int, onset: int, t: int, stat: float) -> Fault:
+        # A fault cannot have begun before the data did.
+        onset = max(int(onset), self._t_first if self._t_first is not None else int(onset))
         f = Fault(kind=kind, channel=ch, onset_ns=int(onset), detected_ns=int(t),
                   statistic=float(stat))
         self.faults[ch] = f
@@ -158,6 +184,8 @@ class FaultDetector:
     def add_gyro(self, t_ns: int, reading: np.ndarray) -> list[Fault]:
         """One raw sample (3,) rad/s, the mean over the sample interval ending at t_ns."""
         t = int(t_ns)
+        if self._t_first is None:
+            self._t_first = t
         y = reading.tolist() if isinstance(reading, np.ndarray) else [float(v) for v in reading]
         found = self._check_dropout(t)
         if not (math.isfinite(y[0]) and math.isfinite(y[1]) and math.isfinite(y[2])):
@@ -183,6 +211,8 @@ class FaultDetector:
             self._dn += 1
             if self._dn >= self.n_noise and self._dn % self.th.noise_check_samples == 0:
                 ratio = np.median(np.abs(self._d2), axis=0) * self._noise_scale
+                if not self._baseline_done:
+                    ratio = self._baseline(ratio, t)
                 for i in range(3):
                     if ratio[i] >= self.th.noise_ratio and i not in self.faults:
                         onset = t - int(round((self.n_noise + 2) * self.dt * 1e9))
@@ -196,10 +226,28 @@ class FaultDetector:
         self._t_prev = t
         return found
 
+    def _baseline(self, ratio: np.ndarray, t: int) -> np.ndarray:
+        """The first full window: a channel already noisier than configured is a
+        configuration mismatch (a warning), and its measured level becomes the reference."""
+        self._baseline_done = True
+        measured = ratio * self.sigma
+        for i in range(3):
+            if ratio[i] >= self.th.mismatch_ratio:
+                self.warnings.append(NoiseMismatch(
+                    channel=i, t_ns=t, ratio=float(ratio[i]),
+                    measured_sigma_rad_s=float(measured[i]),
+                    configured_sigma_rad_s=float(self.sigma[i])))
+                self.reference[i] = measured[i]
+        self._noise_scale = (1.4826 / math.sqrt(6.0)) / np.where(self.reference > 0.0,
+                                                                  self.reference, np.inf)
+        return ratio * self.sigma / np.where(self.reference > 0.0, self.reference, np.inf)
+
     # --- star tracker ----------------------------------------------------------------------
     def add_star_tracker(self, t_ns: int, q: np.ndarray) -> list[Fault]:
         """One star-tracker sample (all zeros or non-unit: no valid attitude)."""
         t = int(t_ns)
+        if self._t_first is None:
+            self._t_first = t
         found: list[Fault] = []
         k = t // self.window_ns
         w = self._win

@@ -105,6 +105,7 @@ def fault_thresholds(p: dict[str, Any]) -> FaultThresholds:
         stuck_tolerance=num(p, 'diagnosis.fault_stuck_tolerance'),
         noise_window_s=num(p, 'diagnosis.fault_noise_window_s'),
         noise_ratio=num(p, 'diagnosis.fault_noise_ratio'),
+        mismatch_ratio=num(p, 'diagnosis.noise_warn_ratio'),
         jump_window_s=num(p, 'diagnosis.fault_jump_window_s'),
         jump_rad_s=num(p, 'diagnosis.fault_jump_deg_h') * DEG_H,
         jump_rate_allowance=num(p, 'diagnosis.fault_jump_rate_allowance'),

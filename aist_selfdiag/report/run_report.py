@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from aist_selfdiag.bag.streams import Streams, read_streams
-from aist_selfdiag.report.faults import fault_report
+from aist_selfdiag.report.faults import fault_report, warning_line, warnings
 from aist_selfdiag.report.mismatch import (
     RAD2DEG,
     align,
@@ -40,7 +40,7 @@ def calibration_dict(msg: Any) -> dict[str, Any]:
         return [_clean(x) for x in arr.tolist()] if arr.ndim == 1 else \
             [[_clean(x) for x in row] for row in arr.tolist()]
 
-    return {
+    out = {
         'method': msg.method, 'source': msg.source, 'samples': int(msg.samples),
         'intervals': int(msg.intervals), 'stamp_s': _stamp_s(msg.header),
         'applied': bool(msg.applied),
@@ -56,6 +56,18 @@ def calibration_dict(msg: Any) -> dict[str, Any]:
             'misalignment_rad': lst(msg.sigma_misalignment_rad, (3, 2)),
         },
     }
+    out['not_estimated'] = not_estimated(out)
+    return out
+
+
+def not_estimated(cal: dict[str, Any]) -> list[str]:
+    """Names of a CAL record's parameters without a value (the data did not observe them)."""
+    names = []
+    for key in ('scale_factor_error', 'bias_rad_s'):
+        names += [f'{key}[{i}]' for i, v in enumerate(cal[key]) if v is None]
+    for i, row in enumerate(cal['misalignment_rad']):
+        names += [f'misalignment_rad[{i}][{j}]' for j, v in enumerate(row) if v is None]
+    return names
 
 
 def _clean(x: float) -> float | None:
@@ -146,6 +158,7 @@ def build_report(bag: Path, params: dict[str, Any], truth_params: dict[str, Any]
     faults, unexplained = fault_report(getattr(scenario, 'faults', ()), diags)
     report['faults'] = faults
     report['unexplained_fault_detections'] = unexplained
+    report['warnings'] = warnings(diags)
     report['phases'] = phases
     report['segments'] = streams.phases
     report['messages'] = streams.counts
@@ -254,6 +267,8 @@ def table(report: dict[str, Any]) -> str:
             f"before calibration {[names[lv] for lv in before]}, worst channel "
             f"{'XYZ'[diag['worst_channel']]}; " if before else '')
             + f"at the end {diag['level_names']}"]
+    for w in report.get('warnings', []):
+        lines += ['', warning_line(w)]
     if report.get('faults') or report.get('unexplained_fault_detections'):
         lines += ['', f"{'sensor fault':<34}{'start (s)':>10}{'found (s)':>11}{'latency (s)':>13}"
                       '   found as']
@@ -296,7 +311,7 @@ def estimate_rows(cal: dict[str, Any], columns: tuple[str, str, str],
 
 def _pm(e, s, k) -> str:
     if e is None:
-        return f"{'-':>17}"
+        return f"{'not estimated':>17}"
     if s is None:
         return f'{e * k:17.2f}'
     return f'{e * k:10.2f} ±{s * k:5.2f}'.rjust(17)

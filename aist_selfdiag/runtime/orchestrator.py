@@ -540,6 +540,7 @@ class ReplayRun:
         return {'wall_s': wall, 'counts': counts, 't_end': t_end}
 
     def write_outputs(self, result: dict[str, Any]) -> None:
+        from aist_selfdiag.report.faults import detections, noise_levels, warning_line, warnings
         from aist_selfdiag.report.run_report import calibration_dict
 
         final: dict[str, Any] = {}
@@ -549,6 +550,7 @@ class ReplayRun:
             raise RunFailed('the calibrator published no result')
         summary = self.bag_summary
         span = self.t_last - self.t_first
+        diags = [self.session.diagnostics[k] for k in sorted(self.session.diagnostics)]
         doc = {
             'source': str(self.bag_path),
             'imu_topic': self.imu_topic, 'attitude_topic': self.attitude_topic,
@@ -558,13 +560,39 @@ class ReplayRun:
             'wall_time_s': result['wall_s'],
             'real_time_factor': span / result['wall_s'] if result['wall_s'] > 0 else None,
             'calibration': {m: calibration_dict(msg) for m, msg in final.items()},
+            'faults': detections(diags),
+            'warnings': warnings(diags),
+            'noise_levels': noise_levels(diags),
             'processes': self.session.usage(),
         }
         for cal in doc['calibration'].values():
             cal['source'] = str(self.bag_path)
+        why = nothing_estimated(doc)
+        if why:
+            doc['status'], doc['message'] = 'failed', f'nothing could be estimated: {why}'
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / 'calibration.json').write_text(json.dumps(doc, indent=2))
+        self.wrote_outputs = True
+        for w in doc['warnings']:
+            print(f'run_all.py: {warning_line(w)}', file=sys.stderr)
         print(replay_table(doc, self.out))
+        if why:
+            raise RunFailed(doc['message'])
+
+
+def nothing_estimated(doc: dict[str, Any]) -> str:
+    """Why no parameter of either method came out of a replay ('' when some did)."""
+    cals = doc['calibration'].values()
+    if any(len(c['not_estimated']) < 12 for c in cals):
+        return ''
+    withdrawn = sorted({f['channel'] for f in doc['faults'] if f['channel'] is not None})
+    if withdrawn == [1, 2, 3]:
+        first = ', '.join(f"FOG {f['channel']} {f['kind']} at {f['detected_s']:g} s"
+                          for f in doc['faults'] if f['channel'] is not None)
+        return f'every FOG channel was withdrawn ({first})'
+    if all(c['intervals'] == 0 for c in cals):
+        return 'no valid star-tracker attitude within the gyro data'
+    return 'the data hold no turns or holds that observe any parameter'
 
 
 def _stamp_s(msg) -> float:
@@ -659,7 +687,8 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:
             code, message = 130, 'interrupted while writing the outputs'
     if code != EXIT_OK:
-        write_partial_report(run, code, message)
+        if not getattr(run, 'wrote_outputs', False):
+            write_partial_report(run, code, message)
         print(f'run_all.py: {message}', file=sys.stderr)
     return code
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -19,6 +19,9 @@ from aist_selfdiag.common.geometry import (
 )
 from aist_selfdiag.common.quaternion import qconj, qlog, qmul
 from aist_selfdiag.common.units import DEG_H
+
+# A parameter whose 1-sigma is still this fraction of its prior or more was not observed.
+NOT_ESTIMATED_FRACTION = 0.9
 
 DEFAULT_PRIOR_SIGMA = {
     "scale_factor_error": 1e-2,  # 10,000 ppm
@@ -52,18 +55,54 @@ class CalibrationEstimate:
     sigma_bias_rad_s: np.ndarray  # (3,) 1-sigma, rad/s
     sigma_misalignment_rad: np.ndarray  # (3, 2) 1-sigma, rad
     skipped: dict[str, int] = field(default_factory=dict)  # reason -> samples/intervals
+    prior_sigma: dict = field(default_factory=lambda: dict(DEFAULT_PRIOR_SIGMA))
+
+    def observed(self) -> dict[str, np.ndarray]:
+        """Per parameter, whether the data observed it: its 1-sigma is finite and below
+        NOT_ESTIMATED_FRACTION of its prior (masks shaped like the parameters)."""
+        def seen(sigma: np.ndarray, prior: float) -> np.ndarray:
+            s = np.asarray(sigma, dtype=float)
+            return np.isfinite(s) & (s < NOT_ESTIMATED_FRACTION * prior)
+
+        p = self.prior_sigma
+        return {
+            "scale_factor_error": seen(self.sigma_scale_factor_error, p["scale_factor_error"]),
+            "bias_rad_s": seen(self.sigma_bias_rad_s, p["bias_rad_s"]),
+            "misalignment_rad": seen(self.sigma_misalignment_rad, p["misalignment_rad"]),
+        }
+
+    def not_estimated(self) -> list[str]:
+        """Names of the parameters the data did not observe, e.g. 'misalignment_rad[2][0]'."""
+        out = []
+        for key, mask in self.observed().items():
+            for idx in zip(*np.nonzero(~mask)):
+                out.append(key + "".join(f"[{int(i)}]" for i in idx))
+        return out
+
+    def reported(self) -> CalibrationEstimate:
+        """A copy with every parameter the data did not observe set to NaN (so it is never
+        shown as a number); the measurement matrix and axes keep the full state."""
+        obs = self.observed()
+        k = np.where(obs["scale_factor_error"], self.scale_factor_error, np.nan)
+        return replace(
+            self, scale_factor_error=k, scale_factor_k=np.where(np.isfinite(k),
+                                                                self.scale_factor_k, np.nan),
+            bias_rad_s=np.where(obs["bias_rad_s"], self.bias_rad_s, np.nan),
+            misalignment_rad=np.where(obs["misalignment_rad"], self.misalignment_rad, np.nan))
 
     def to_dict(self, source: str = "live") -> dict:
-        """The CAL record of the design's report.json / calibration.json (NaN -> None)."""
+        """The CAL record of the design's report.json / calibration.json (NaN -> None; a
+        parameter the data did not observe is None and named in not_estimated)."""
+        shown = self.reported()
         return {
             "method": self.method,
             "source": source,
             "samples": int(self.samples),
             "intervals": int(self.intervals),
-            "scale_factor_error": _nan_to_none(self.scale_factor_error),
-            "scale_factor_K": _nan_to_none(self.scale_factor_k),
-            "bias_rad_s": _nan_to_none(self.bias_rad_s),
-            "misalignment_rad": _nan_to_none(self.misalignment_rad),
+            "scale_factor_error": _nan_to_none(shown.scale_factor_error),
+            "scale_factor_K": _nan_to_none(shown.scale_factor_k),
+            "bias_rad_s": _nan_to_none(shown.bias_rad_s),
+            "misalignment_rad": _nan_to_none(shown.misalignment_rad),
             "axes_body": _nan_to_none(self.axes_body),
             "measurement_matrix": _nan_to_none(self.measurement_matrix),
             "sigma": {
@@ -72,6 +111,7 @@ class CalibrationEstimate:
                 "misalignment_rad": _nan_to_none(self.sigma_misalignment_rad),
             },
             "skipped": {k: int(v) for k, v in self.skipped.items()},
+            "not_estimated": self.not_estimated(),
         }
 
     def correct(self, reading: np.ndarray) -> np.ndarray:
@@ -83,7 +123,7 @@ class CalibrationEstimate:
 def _estimate(
     method: str, nominal_axes: np.ndarray, k: np.ndarray, b: np.ndarray, mis: np.ndarray,
     sk: np.ndarray, sb: np.ndarray, smis: np.ndarray, samples: int, intervals: int,
-    skipped: dict[str, int],
+    skipped: dict[str, int], prior_sigma: dict | None = None,
 ) -> CalibrationEstimate:
     """CalibrationEstimate from parameters and their 1-sigma (axes from common.geometry)."""
     k = np.asarray(k, dtype=float)
@@ -98,6 +138,7 @@ def _estimate(
         sigma_bias_rad_s=np.asarray(sb, dtype=float).copy(),
         sigma_misalignment_rad=np.asarray(smis, dtype=float).reshape(3, 2).copy(),
         skipped=dict(skipped),
+        prior_sigma=dict(prior_sigma or DEFAULT_PRIOR_SIGMA),
     )
 
 
@@ -183,6 +224,10 @@ class AttitudeRate:
             (ta, qa), (tb, qb) = self._samples[0], self._samples[-1]
             self.span_s = (tb - ta) * 1e-9
             self.rate = np.array(qlog(qmul(qconj(qa), qb))) / self.span_s
+
+    def set_covariance(self, cov_st: np.ndarray) -> None:
+        """The attitude error covariance (3, 3), rad^2, from now on."""
+        self._r = np.asarray(cov_st, dtype=float)
 
     def variance(self, axis: np.ndarray) -> float:
         """Variance (rad/s)^2 of the rate along a unit body axis (large before two samples)."""

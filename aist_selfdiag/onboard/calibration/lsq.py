@@ -13,6 +13,7 @@ import numpy as np
 
 from aist_selfdiag.common.geometry import (
     axis_partials,
+    boresight_frame,
     sensitive_axes,
 )
 from aist_selfdiag.common.quaternion import check_quaternion, qconj, qexp, qlog, qmatrix, qmul
@@ -25,6 +26,9 @@ from aist_selfdiag.onboard.calibration.estimate import (
     linear_to_physical,
     star_tracker_covariance,
 )
+from aist_selfdiag.onboard.noise import RecursiveMoments
+
+INNOVATION_BATCH = 50  # star-tracker innovations per block update of their moments
 
 # LSQ parameter layout (12,): s_1..3, b_1..3, m_1..3, n_1..3 with c_i = (1 + s_i, m_i, n_i):
 # the coefficients of the design's linear model (to first order s = dk, m = alpha, n = beta).
@@ -132,6 +136,13 @@ class LsqCalibrator:
         self.skipped: dict[str, int] = {}
         self.excluded: tuple[int, ...] = ()  # channels whose readings are no longer used
         self._ref = AttitudeRate(self._r_st, reference_window_s)
+        # Innovation statistics in the star tracker's frame (formula (11), block form): the
+        # measured star-tracker noise is their variance minus the predicted attitude part.
+        self._st_frame = boresight_frame(st_boresight_body)
+        self._innovations: list[list[float]] = []
+        self._innovation_moments = RecursiveMoments()
+        self._predicted_sum = np.zeros(3)
+        self._predicted_n = 0
         self._ref_reading = [0.0, 0.0, 0.0]  # e0_j . reference rate, per channel
         self._t_update: int | None = None  # time of the last star-tracker update
         self._ref_tau = 0.2  # s between the last two updates (bounded)
@@ -190,6 +201,47 @@ class LsqCalibrator:
         self.excluded = tuple(sorted(self.excluded + (j,)))
         self._refresh()
 
+    def set_noise(self, arw_rad_rt_s: np.ndarray | None = None,
+                  st_sigma_cross_rad: float | None = None,
+                  st_sigma_about_rad: float | None = None) -> None:
+        """Use these noise levels from now on (measured in flight; None keeps one)."""
+        self._propagate()
+        if arw_rad_rt_s is not None:
+            self._arw2 = (np.asarray(arw_rad_rt_s, dtype=float) * np.ones(3)) ** 2
+        if st_sigma_cross_rad is not None or st_sigma_about_rad is not None:
+            cross, about = self.star_tracker_sigma
+            self._r_st = star_tracker_covariance(
+                cross if st_sigma_cross_rad is None else float(st_sigma_cross_rad),
+                about if st_sigma_about_rad is None else float(st_sigma_about_rad),
+                self._st_frame[2])
+            self._ref.set_covariance(self._r_st)
+        self._refresh()
+
+    @property
+    def star_tracker_sigma(self) -> tuple[float, float]:
+        """The star-tracker 1-sigma (across, about the boresight) in use, rad."""
+        d = np.einsum('ij,jk,ik->i', self._st_frame, self._r_st, self._st_frame)
+        return math.sqrt(0.5 * (d[0] + d[1])), math.sqrt(d[2])
+
+    @property
+    def arw(self) -> np.ndarray:
+        """The angle random walk (3,) in use, rad/sqrt(s)."""
+        return np.sqrt(self._arw2)
+
+    def measured_star_tracker_sigma(self, min_updates: int = 100) -> tuple[float, float] | None:
+        """Star-tracker 1-sigma (across, about), rad, from formula (11) over the updates'
+        innovations minus the predicted attitude variance; None before min_updates."""
+        m = self._innovation_moments
+        if m.n < min_updates:
+            return None
+        second = m.variance + m.mean**2
+        predicted = self._predicted_sum / max(self._predicted_n, 1)
+        var = second - predicted
+        cross, about = 0.5 * (var[0] + var[1]), var[2]
+        if cross <= 0.0 or about <= 0.0:
+            return None
+        return math.sqrt(cross), math.sqrt(about)
+
     @property
     def reference_rate(self) -> np.ndarray:
         """Body rate from the recent star-tracker attitudes (rad/s; zeros before two)."""
@@ -241,6 +293,13 @@ class LsqCalibrator:
         self._propagate()
         z = qlog(qmul(qconj(self._q0), q))
         P = self._P
+        f = self._st_frame
+        self._innovations.append((f @ z).tolist())
+        self._predicted_sum += np.einsum('ij,jk,ik->i', f, P[:3, :3], f)
+        self._predicted_n += 1
+        if len(self._innovations) >= INNOVATION_BATCH:
+            self._innovation_moments.update_many(np.array(self._innovations))
+            self._innovations = []
         k = P[:, :3] @ inv3(P[:3, :3] + self._r_st)  # gain (15, 3)
         dx = k @ z
         P -= k @ P[:3, :]
@@ -333,7 +392,7 @@ class LsqCalibrator:
         if self._pending:
             skipped["st_pending"] = len(self._pending)
         return _estimate("lsq", self.nominal_axes, k, p[_B], mis, sk, sb, smis, self.samples,
-                         self.updates, skipped)
+                         self.updates, skipped, self.prior_sigma)
 
     @property
     def attitude_covariance(self) -> np.ndarray:

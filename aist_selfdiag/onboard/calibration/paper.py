@@ -134,6 +134,8 @@ class PaperCalibrator:
         self._sig_bi = np.asarray(bias_instability_rad_s, dtype=float) * np.ones(3)
         self._r_st = star_tracker_covariance(st_sigma_cross_rad, st_sigma_about_rad,
                                              st_boresight_body)
+        self._st = (float(st_sigma_cross_rad), float(st_sigma_about_rad),
+                    np.asarray(st_boresight_body, dtype=float))
         self._cos_tol = math.cos(math.radians(axis_tolerance_deg))
         self._lookback_ns = _s_to_ns(lookback_s)
         self._max_turn = math.radians(max_turn_deg)
@@ -150,6 +152,19 @@ class PaperCalibrator:
 
     def _skip(self, reason: str) -> None:
         self.skipped[reason] = self.skipped.get(reason, 0) + 1
+
+    def set_noise(self, arw_rad_rt_s: np.ndarray | None = None,
+                  st_sigma_cross_rad: float | None = None,
+                  st_sigma_about_rad: float | None = None) -> None:
+        """Noise levels for the intervals that close from now on (measured in flight; None
+        keeps one)."""
+        if arw_rad_rt_s is not None:
+            self._arw2 = (np.asarray(arw_rad_rt_s, dtype=float) * np.ones(3)) ** 2
+        cross, about, boresight = self._st
+        cross = cross if st_sigma_cross_rad is None else float(st_sigma_cross_rad)
+        about = about if st_sigma_about_rad is None else float(st_sigma_about_rad)
+        self._st = (cross, about, boresight)
+        self._r_st = star_tracker_covariance(cross, about, boresight)
 
     def exclude_channel(self, channel: int) -> None:
         """From now on channel's (0-2) readings are not used (see the class doc)."""

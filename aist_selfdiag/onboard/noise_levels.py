@@ -1,0 +1,90 @@
+"""The gyros' white-noise level measured in flight, so the estimators need not trust the
+datasheet.
+
+Per channel, the second difference of consecutive readings d2_k = y_k - 2 y_(k-1) + y_(k-2)
+removes the body's motion (up to its second derivative, tiny at 5-200 Hz) and the bias,
+and for white noise of sigma per reading has variance 6 sigma^2. Formula (11), the paper's
+recursive mean and variance (onboard.noise.RecursiveMoments), runs over d2 / sqrt(6); a
+sample beyond GATE x the current estimate (a control-torque step, a slew's start) is left
+out, the gate starting from a robust estimate (1.4826 x the median absolute d2 / sqrt(6))
+of the first START samples. The angle random walk follows as sigma x sqrt(dt).
+Readings rad/s along each FOG's axis; ARW rad/sqrt(s).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from aist_selfdiag.onboard.noise import RecursiveMoments
+
+GATE = 5.0       # samples beyond this many sigma are left out (torque steps)
+START = 100      # samples for the robust starting estimate of the gate
+BATCH = 50       # second differences per block update
+
+
+class GyroNoiseMeter:
+    """Streams raw readings (3,) rad/s at a fixed period dt_s; sigma and ARW per channel.
+
+    Second differences are taken in batches of BATCH (formula (11) in its block form).
+    """
+
+    def __init__(self, dt_s: float) -> None:
+        self.dt = float(dt_s)
+        self._prev: list[list[float]] = []
+        self._pending: list[list[float]] = []
+        self._gate: np.ndarray | None = None
+        self._moments = [RecursiveMoments() for _ in range(3)]  # one per channel
+        self.rejected = np.zeros(3, dtype=int)
+
+    def add(self, reading: np.ndarray) -> None:
+        """One raw reading (3,) rad/s; a non-finite reading restarts the differences."""
+        y = [float(v) for v in reading]
+        if not all(math.isfinite(v) for v in y):
+            self._prev = []
+            return
+        prev = self._prev
+        prev.append(y)
+        if len(prev) < 3:
+            return
+        a, b, c = prev[0], prev[1], prev[2]
+        self._pending.append([c[i] - 2.0 * b[i] + a[i] for i in range(3)])
+        prev.pop(0)
+        if len(self._pending) >= (START if self._gate is None else BATCH):
+            self._flush()
+
+    def _flush(self) -> None:
+        d = np.array(self._pending) / math.sqrt(6.0)
+        self._pending = []
+        if self._gate is None:
+            self._gate = 1.4826 * np.median(np.abs(d), axis=0)
+        for i in range(3):
+            keep = np.abs(d[:, i]) <= GATE * self._gate[i]
+            self.rejected[i] += int(np.count_nonzero(~keep))
+            col = np.zeros((int(keep.sum()), 3))
+            col[:, 0] = d[keep, i]
+            m = self._moments[i]
+            m.update_many(col)
+            if m.n >= START:
+                self._gate[i] = self._second_moment(i) ** 0.5
+
+    def _second_moment(self, i: int) -> float:
+        m = self._moments[i]
+        return float(m.variance[0]) + float(m.mean[0]) ** 2
+
+    @property
+    def samples(self) -> int:
+        """Second differences taken (the smallest count over the channels)."""
+        return min(m.n for m in self._moments)
+
+    def sigma(self) -> np.ndarray | None:
+        """White-noise 1-sigma (3,) of one reading, rad/s (None before START samples)."""
+        if self.samples < START:
+            return None
+        return np.array([self._second_moment(i) ** 0.5 for i in range(3)])
+
+    def arw(self) -> np.ndarray | None:
+        """Angle random walk (3,), rad/sqrt(s) (None before START samples)."""
+        s = self.sigma()
+        return None if s is None else s * math.sqrt(self.dt)
