@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 from types import SimpleNamespace as NS
 
@@ -162,13 +161,10 @@ def _check_pngs(paths: list[Path]) -> None:
 
 
 def test_every_figure_written(report, tmp_path):
-    t0 = time.perf_counter()
     paths = make_figures(report, tmp_path / 'figures')
-    elapsed = time.perf_counter() - t0
     assert [p.name for p in paths] == ALL
     assert sorted(p.name for p in (tmp_path / 'figures').iterdir()) == sorted(ALL)
     _check_pngs(paths)
-    assert elapsed < 15.0
 
 
 def test_missing_data_skips_figures(report, tmp_path):

@@ -95,5 +95,10 @@ def test_bag_defects_are_skipped_and_counted(name, tmp_path):
         assert bag['skipped'][reason] == n, reason
     for reason, n in case.flagged.items():
         assert bag['flagged'][reason] == n, reason
+    # The small bag turns about X only: dk_1 is estimated, dk_2 and dk_3 are not observed
+    # and must say so rather than show a number.
     lsq = doc['calibration']['lsq']
-    assert all(math.isfinite(x) for x in _flat(lsq['scale_factor_error']))
+    assert lsq['scale_factor_error'][0] is not None
+    assert math.isfinite(lsq['scale_factor_error'][0])
+    assert {'scale_factor_error[1]', 'scale_factor_error[2]'} <= set(lsq['not_estimated'])
+    assert lsq['scale_factor_error'][1] is None and lsq['scale_factor_error'][2] is None

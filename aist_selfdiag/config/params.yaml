@@ -75,6 +75,8 @@
     controller.default_rate_deg_s: 1.0        # [paper] turn rate about 1 deg/s
     controller.calibration_latency_s: 2.0     # a calibration refresh applied at t is flown
                                               # from t + this (the controller waits for it)
+    controller.replace_faulty_channels: true  # a withdrawn FOG channel is replaced by the
+                                              # star-tracker rate about its axis
 
     # --- calibrator and self-diagnosis ---------------------------------------------------
     # The calibrators start from the datasheet noise of the FOGs and star tracker above and

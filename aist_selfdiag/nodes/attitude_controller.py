@@ -5,7 +5,8 @@ the star-tracker sample at or just before t_c, the wheel momentum reported at t_
 maneuver plan covering t_c; then it estimates the attitude (last valid star-tracker
 attitude propagated with the body rates), computes the wheel-torque command for
 [t_c, t_c + period) and publishes it stamped t_c. It states the maneuver segment in
-progress on /maneuver/phase at every control instant. At t = 0, before any sample exists,
+progress on /maneuver/phase and the reference attitude on /attitude/reference at every
+control instant. At t = 0, before any sample exists,
 it commands zero torque.
 
 It is on-board software: it knows the design inertia and the nominal mounting, and flies on
@@ -62,7 +63,8 @@ class AttitudeControllerNode(SimNode):
                                  self.timing.dt, fault_thresholds(p))
         self.rates = BodyRateSource(
             fog.nominal_axes, detector,
-            star_tracker_covariance(st.sigma_cross_rad, st.sigma_about_rad, st.boresight_body))
+            star_tracker_covariance(st.sigma_cross_rad, st.sigma_about_rad, st.boresight_body),
+            replace_faulty=bool(p['controller.replace_faulty_channels']))
         q0 = vec(p, 'spacecraft.initial_attitude_xyzw', 4)
         self.q_initial = q0 / np.linalg.norm(q0)
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
@@ -84,6 +86,9 @@ class AttitudeControllerNode(SimNode):
         self.q_hold = self.q_initial
         self.pub_cmd = self.publisher('/rw/torque_cmd')
         self.pub_phase = self.publisher('/maneuver/phase')
+        self.pub_ref = self.publisher('/attitude/reference')
+        self.ref_msg = wire.make('geometry_msgs/msg/QuaternionStamped')
+        self.ref_msg.header.frame_id = 'eci'
         self.subscribe('/fog/imu', Imu, self.on_fog)
         self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star_tracker)
         self.subscribe('/rw/momentum', Vector3Stamped, self.on_momentum)
@@ -215,6 +220,9 @@ class AttitudeControllerNode(SimNode):
         t_s = t_c * 1e-9
         self.announce_segment(plan, t_c)
         q_ref, w_ref, a_ref = self.sequencer.reference(t_s, horizon_s=self.timing.control_ns * 1e-9)
+        self.ref_msg.header.stamp = wire.stamp(t_c)
+        self.ref_msg.quaternion = wire.quaternion(q_ref)
+        self.pub_ref(self.ref_msg)
         if t_c == 0:
             tau = np.zeros(3)  # no measurement exists before the first sample
         else:

@@ -30,10 +30,11 @@ class BodyRateSource:
     nominal_axes: (3, 3) rows e0_i, body frame. detector: the fault checks. st_cov: (3, 3)
     body-frame covariance of the star tracker's attitude error, rad^2 (its datasheet).
     window_s: span of star-tracker attitudes the replacement rate is taken over, s.
+    replace_faulty: False keeps flying on a faulty channel's readings (for comparison).
     """
 
     def __init__(self, nominal_axes: np.ndarray, detector: FaultDetector,
-                 st_cov: np.ndarray, window_s: float = 1.0) -> None:
+                 st_cov: np.ndarray, window_s: float = 1.0, replace_faulty: bool = True) -> None:
         self.nominal_axes = np.asarray(nominal_axes, dtype=float)
         self.detector = detector
         self.reference = AttitudeRate(st_cov, window_s)
@@ -42,6 +43,7 @@ class BodyRateSource:
         self._g_inv = np.linalg.inv(self.matrix)
         self.applied_ns: int | None = None      # stamp of the calibration in use
         self.excluded: dict[int, Fault] = {}    # channel -> the fault that withdrew it
+        self.replace_faulty = bool(replace_faulty)
 
     def apply(self, measurement_matrix: np.ndarray, bias_rad_s: np.ndarray, t_ns: int) -> None:
         """Fly on this calibration from now on (reading = G w + b)."""
@@ -64,7 +66,7 @@ class BodyRateSource:
         found = self.detector.add_gyro(t_ns, reading)
         self._withdraw(found)
         y = np.asarray(reading, dtype=float)
-        if self.excluded:
+        if self.excluded and self.replace_faulty:
             y = y.copy()
             w_st = self.reference.rate
             for j in self.excluded:

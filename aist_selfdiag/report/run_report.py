@@ -16,6 +16,7 @@ from aist_selfdiag.report.mismatch import (
     mismatch_stats,
     turn_intervals,
 )
+from aist_selfdiag.report.pointing import attitude_error_deg, pointing_summary
 from aist_selfdiag.runtime.config import vec
 
 STREAM_TOPICS = {
@@ -25,6 +26,7 @@ STREAM_TOPICS = {
     '/fog/imu_calibrated': 'imu',
     '/fog/rate_filtered': 'imu',
     '/star_tracker/attitude': 'quaternion',
+    '/attitude/reference': 'quaternion',
     '/calibration/result': 'messages',
     '/noise/estimate': 'last',
     '/diagnostics': 'last',
@@ -159,12 +161,29 @@ def build_report(bag: Path, params: dict[str, Any], truth_params: dict[str, Any]
     report['faults'] = faults
     report['unexplained_fault_detections'] = unexplained
     report['warnings'] = warnings(diags)
+    report['attitude_error_deg'] = pointing(streams, scenario.duration_s, post, faults)
     report['phases'] = phases
     report['segments'] = streams.phases
     report['messages'] = streams.counts
     report['published'] = counts.get('published', {})
     report['_streams'] = streams
     return report
+
+
+def pointing(streams: Streams, duration_s: float, post: tuple[float, float],
+             faults: list[dict]) -> dict[str, Any]:
+    """The attitude error against the controller's reference: over the run, after the
+    calibration is applied, and after each FOG fault's detection (the channel withdrawn)."""
+    t_ref, q_ref = streams.get('/attitude/reference')
+    t_true, q_true = streams.get('/truth/attitude')
+    if not t_ref.size or not t_true.size:
+        return {}
+    t_s, err = attitude_error_deg(t_ref, q_ref, t_true, q_true)
+    windows = {'calibrated': post}
+    for f in faults:
+        if f.get('channel') and f.get('detected_s') is not None:
+            windows[f"after_fault_fog{f['channel']}"] = (f['detected_s'], duration_s)
+    return pointing_summary(t_s, err, duration_s, windows)
 
 
 def noise_summary(streams: Streams, noise_msgs: list, params: dict[str, Any],
@@ -260,6 +279,15 @@ def table(report: dict[str, Any]) -> str:
     if cal:
         lines += ['', *estimate_rows(cal, ('X', 'Y', 'Z'), report['truth'])]
     diag = report.get('diagnostics', {})
+    att = report.get('attitude_error_deg') or {}
+    if att:
+        lines += ['', f"{'attitude error (deg)':<32}{'rms':>11}{'max':>11}   window (s)"]
+        for name, st in att.items():
+            if st['rms'] is None:
+                continue
+            w = st['window_s']
+            lines.append(f"{name.replace('_', ' '):<32}{st['rms']:11.2e}{st['max']:11.2e}"
+                         f"   {w[0]:.0f}-{w[1]:.0f}")
     if 'level_names' in diag:
         before = diag.get('levels_before_calibration')
         names = ['OK', 'WARN', 'ERROR', 'STALE']

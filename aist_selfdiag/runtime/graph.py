@@ -31,6 +31,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic('/star_tracker/attitude', 'geometry_msgs/msg/QuaternionStamped', 'star_tracker'),
     Topic('/rw/torque_cmd', 'geometry_msgs/msg/Vector3Stamped', 'attitude_controller'),
     Topic('/maneuver/phase', MSGS + 'ManeuverPhase', 'attitude_controller'),
+    Topic('/attitude/reference', 'geometry_msgs/msg/QuaternionStamped', 'attitude_controller'),
     Topic('/maneuver/plan', MSGS + 'ManeuverPlan', 'orchestrator'),
     Topic('/fog/imu_calibrated', 'sensor_msgs/msg/Imu', 'calibrator'),
     Topic('/calibration/result', MSGS + 'CalibrationResult', 'calibrator'),
