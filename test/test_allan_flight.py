@@ -226,3 +226,40 @@ def test_short_hold_gives_arw_and_no_bias_instability():
     np.testing.assert_allclose(out['arw_deg_rt_h'], ARW_DS, rtol=0.10)  # 2,000 samples: ~2 %
     assert out['tau_bias_s'] is None
     assert np.all(np.isnan(out['bias_instability_deg_h']))
+
+
+def test_report_noise_summary_reads_flight_data_only():
+    """The report's noise section: the same numbers with the truth topic absent or garbage."""
+    from aist_selfdiag.bag.streams import Streams
+    from aist_selfdiag.report.run_report import noise_summary, noise_truth_check
+
+    h = _hold(11)
+    params = {'fog.nominal_axes': np.eye(3).ravel().tolist(), 'fog.rate_hz': GYRO_HZ,
+              'fog.bias_correlation_time_s': TAU_C, 'star_tracker.sigma_cross_arcsec': 5.0,
+              'star_tracker.sigma_about_arcsec': 30.0,
+              'star_tracker.boresight_body': BORESIGHT.tolist()}
+    segments = [{'segment': 'hold', 't_start': 0.0, 't_end': HOLD_S},
+                {'segment': 'slew', 't_start': HOLD_S, 't_end': HOLD_S + 100.0}]
+    flight = {'/fog/imu': (h['t_gyro_ns'], h['readings']),
+              '/star_tracker/attitude': (h['t_st_ns'], h['q_st'])}
+    garbage = {'/truth/angular_velocity': (h['t_gyro_ns'], np.full((len(h['t_gyro_ns']), 3),
+                                                                   1.0))}
+    window = (0.0, HOLD_S + 100.0)
+    a = noise_summary(Streams(series=flight, phases=segments), [], params, window)
+    b = noise_summary(Streams(series={**flight, **garbage}, phases=segments), [], params,
+                      window)
+    direct = _flight(h)
+    for key in ('arw_deg_rt_h', 'arw_interval_deg_rt_h', 'bias_instability_deg_h',
+                'bias_instability_interval_deg_h'):
+        assert a[key] == b[key]
+        np.testing.assert_allclose(np.asarray(a[key], dtype=float), direct[key], rtol=1e-12)
+    assert a['allan_window_s'] == [0.0, HOLD_S] and a['interval_level'] == 0.95
+    truth = {'arw_rad_rt_s': [ARW_DS * DEG_RT_H] * 3, 'bias_instability_rad_s': [0.0] * 3}
+    check = noise_truth_check(a, truth)
+    np.testing.assert_allclose(check['arw_deg_rt_h']['truth'], ARW_DS)
+    iv = np.asarray(a['arw_interval_deg_rt_h'])
+    assert check['arw_deg_rt_h']['truth_in_interval'] == \
+        [bool(lo <= ARW_DS <= hi) for lo, hi in iv]
+    iv = np.asarray(a['bias_instability_interval_deg_h'])
+    assert check['bias_instability_deg_h']['truth_in_interval'] == [bool(lo == 0.0)
+                                                                    for lo, _ in iv]

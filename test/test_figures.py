@@ -110,11 +110,22 @@ def _cal_messages() -> list:
 
 
 def _allan() -> dict:
-    taus = 0.1 * 2.0 ** np.arange(12)
+    """flight_allan's output shape: the readings' ADEV and the gyro - star-tracker MDEV."""
     n = 0.003 * DEG / 60.0  # rad/sqrt(s)
+    taus = 0.1 * 2.0 ** np.arange(12)
     adev = np.vstack([n / np.sqrt(taus) + 1e-7 * k for k in (1.0, 1.2, 1.4)])
-    return {'taus_s': taus, 'adev': adev, 'adev_err': adev * 0.05,
-            'arw_deg_rt_h': np.full(3, 0.003), 'bias_instability_deg_h': np.full(3, 0.02)}
+    taus_p = 0.2 * 2.0 ** np.arange(12)
+    mdev = np.vstack([np.sqrt(3.0) * 2.4e-5 / taus_p ** 1.5 + n / np.sqrt(2.0 * taus_p)
+                      + 1e-8 * k for k in (1.0, 1.2, 1.4)])
+    return {'readings': {'taus_s': taus, 'adev': adev, 'adev_err': adev * 0.05},
+            'phase': {'taus_s': taus_p, 'mdev': mdev, 'mdev_lo': mdev * 0.8,
+                      'mdev_hi': mdev * 1.3, 'model': mdev},
+            'arw_deg_rt_h': np.full(3, 0.003),
+            'arw_interval_deg_rt_h': np.array([[0.00297, 0.00303]] * 3),
+            'bias_instability_deg_h': np.array([0.02, 0.0, np.nan]),
+            'bias_instability_interval_deg_h': np.array([[0.01, 0.05], [0.0, 0.03],
+                                                         [np.nan, np.nan]]),
+            'tau_bias_s': 409.6, 'ci': 0.95}
 
 
 @pytest.fixture(scope='module')

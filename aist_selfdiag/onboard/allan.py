@@ -1,6 +1,45 @@
 """Allan deviation of gyro data, and the angle random walk and bias instability read from it.
 
 Rates rad/s; ARW deg/sqrt(h); bias instability deg/h.
+
+allan_summary reads a rate series alone. flight_allan is the flight estimate, from the raw
+readings and the star tracker over a hold, with no truth:
+
+Flight estimate. In a hold the body is not at rest: the attitude controller's reaction to
+star-tracker noise moves it by ~1e-4 deg/s over 10-60 s, so the readings alone show the
+motion above tau ~0.4 s, and gyro-minus-star-tracker rates show the star tracker's noise
+up to thousands of seconds.
+- Settling: the window starts 3 blocks after the last 10 s block whose mean reading is more
+  than 6 robust sigmas (1.4826 MAD over the window's second half) off the settled level,
+  so an acquisition transient is left out.
+- ARW from the readings' overlapping Allan variance at tau0 and 2 tau0 (tau0 one sample):
+  AVAR * tau = N^2 + c tau^3 solved by generalised least squares, the c term taking the
+  motion (a rate with a derivative adds (accel^2 / 2) tau^2 to the AVAR; in the plant a few
+  1e-3 of the white noise at tau0). The covariance of the AVAR values is the exact one of
+  white noise (Greenhall's edf is ~17 % high at m = 1), its edf gives the chi-squared
+  interval (allantools.confidence_interval).
+- Phase difference per nominal axis e0_i: the gyro's integrated angle minus the star
+  tracker's (the sum of the body-frame increments rotvec(q_(m-1)^-1 q_m) projected on
+  e0_i) at the star-tracker stamps. The motion cancels to first order (left: the scale
+  factor and misalignment times the small hold motion); the constant bias is a linear
+  phase the second differences remove; what remains is the ARW (white FM), the star
+  tracker's white phase noise and the Gauss-Markov bias.
+- Its modified Allan variance (allantools.mdev, octaves from one star-tracker sample), with
+  the expectation of each component computed exactly for this estimator from its phase
+  structure function: white phase 2 s^2 (h != 0); white FM N^2 |h|; Gauss-Markov rate of
+  1-sigma sigma_b and correlation time T: 2 sigma_b^2 T^2 (|h|/T - 1 + exp(-|h|/T)).
+- Star-tracker noise per axis: from the MVAR at one sample, where it is ~1e4 times the rest,
+  less the ARW's share: measured (the datasheet's is only reported beside it).
+- Bias instability: sigma_b^2 = (MVAR(tau*) - star-tracker and ARW shares) / Gauss-Markov
+  response(tau*), unbiased for sigma_b^2, the plant's bias_instability (GM 1-sigma). tau*
+  is the longest octave with tau <= hold / 8 (edf >= ~5) and tau <= T / 4 (around the
+  white-FM / Gauss-Markov crossover of this sensor class, where the estimate's variance is
+  lowest); it depends on no noise level. A hold shorter than T / 4 gives none.
+- Its interval: chi-squared on E[MVAR(tau*)] with allantools.edf_greenhall (overlapping,
+  modified) for the noise type alpha = -1 - local log2 slope of the fitted MVAR model
+  (linear between integer alphas), mapped through the same subtraction, clipped at 0.
+The sample times are taken as equally spaced (a few missing star-tracker samples shift the
+time base negligibly).
 """
 
 from __future__ import annotations
@@ -81,54 +120,20 @@ def flight_allan(t_gyro_ns: np.ndarray, readings: np.ndarray, t_st_ns: np.ndarra
                  ci: float = CONFIDENCE, settle: bool = True) -> dict:
     """ARW and bias instability of each FOG from its readings and the star tracker only.
 
-    Inputs: gyro stamps (N,) int ns and readings (N, 3) rad/s (mean rate of FOG i along its
-    own axis over the interval ending at the stamp); star-tracker stamps (M,) int ns and
-    attitudes (M, 4) x, y, z, w body in ECI (all zero: no solution); the nominal sensitive
-    axes (3, 3) rows, body frame; the hold (t0, t1) s, in which the body is held inertially
-    (small rotations from its mean attitude); the star tracker's datasheet 1-sigma noise
-    across / about its boresight (rad) and the boresight (body); the Gauss-Markov
-    correlation time of the bias (s, datasheet: a model constant, not estimated).
-
-    Method. The body is not at rest in a hold: the controller's reaction to star-tracker
-    noise moves it by ~1e-4 deg/s over 10-60 s, so neither the readings alone (motion) nor
-    gyro-minus-star-tracker rates (star-tracker noise) show the bias at long tau.
-    - settle: the window starts after the last 10 s block whose mean reading is more than 6
-      robust sigmas (MAD of the window's second half) off the settled level, plus 30 s, so
-      an acquisition transient is left out.
-    - ARW from the readings' overlapping Allan variance at tau0, 2 tau0, 4 tau0 (tau0 one
-      sample, up to 0.4 s): AVAR * tau = N^2 + c tau^3 fitted by weighted least squares, the
-      c term absorbing the motion (a body whose rate has a derivative adds (accel^2 / 2)
-      tau^2 to the AVAR; a few 1e-3 of the white noise at tau0 in the plant).
-    - Phase difference per axis: the gyro's integrated angle minus the star tracker's angle
-      about the nominal axis (sum of body-frame increments rotvec(q_(m-1)^-1 q_m) projected
-      on e0_i), at the star-tracker stamps. The motion cancels to first order; what remains
-      is the bias (its constant part a linear phase the second differences remove), the
-      ARW (white FM), the star tracker's white phase noise and the Gauss-Markov bias.
-    - Its modified Allan variance (allantools.mdev, octaves); the expectation of each
-      component at each tau is computed exactly for this estimator from its phase structure
-      function (white phase 2 s^2; white FM N^2 |h|; Gauss-Markov
-      2 sigma^2 T^2 (|h|/T - 1 + exp(-|h|/T)), T the correlation time).
-    - The star tracker's white phase variance per axis from the MVAR at tau = one
-      star-tracker sample (it dominates there by 1e4), less the ARW's share: measured, not
-      the datasheet's (which is only reported beside it).
-    - Bias instability: the Gauss-Markov 1-sigma sigma_b with sigma_b^2 = (MVAR(tau*) -
-      star-tracker and ARW shares) / GM response(tau*), an unbiased estimate of sigma_b^2
-      (sigma_b is the plant's bias_instability). tau* is the longest octave with
-      tau <= T_window / 8 (edf >= ~5) and tau <= T / 4 (the estimate's variance is lowest
-      around the white-FM / Gauss-Markov crossover for this sensor class); it depends on
-      no noise level.
-    - Intervals (level ci, two-sided): chi-squared with allantools' equivalent degrees of
-      freedom (edf_greenhall, overlapping; modified for the MVAR): for the bias at tau* with
-      the noise type alpha = -1 - local log-slope of the fitted model (edf interpolated
-      between integer alphas), the interval of E[MVAR] mapped through the same subtraction
-      (clipped at 0); for the ARW the fit's variance (Allan points taken as independent,
-      which overstates it: they are positively correlated) as an equivalent edf.
-    Returns: arw_deg_rt_h (3,), arw_interval_deg_rt_h (3, 2), bias_instability_deg_h (3,),
-    bias_instability_interval_deg_h (3, 2) (nan where the window is too short), ci,
-    window_s requested and used_window_s, tau_bias_s, edf_bias (3,), alpha_bias (3,),
-    st_sigma_rad (3,) measured and st_sigma_datasheet_rad (3,) per axis, and the curves:
-    readings {taus_s, adev, adev_err} (rad/s) and phase {taus_s, mdev, mdev_lo, mdev_hi,
-    model} (rad/s; model the fitted sum of the components).
+    Gyro stamps (N,) int ns and readings (N, 3) rad/s (mean rate of FOG i along its own axis
+    over the interval ending at the stamp); star-tracker stamps (M,) int ns and attitudes
+    (M, 4) x, y, z, w body in ECI (all zero: no solution); nominal axes (3, 3) rows, body;
+    the hold (t0, t1) s; the star tracker's datasheet 1-sigma noise across / about its
+    boresight (rad; reported beside the measured one, not used in the estimate) and the
+    boresight (body); the bias's Gauss-Markov correlation time (s, datasheet, a model
+    constant). ci: the level of the two-sided intervals. The method is the module's
+    "Flight estimate" section.
+    Returns arw_deg_rt_h (3,), arw_interval_deg_rt_h (3, 2), bias_instability_deg_h (3,)
+    (the Gauss-Markov 1-sigma), bias_instability_interval_deg_h (3, 2) (nan where the hold
+    is too short), ci, window_s and used_window_s (after the settling test), tau_bias_s,
+    edf_bias and alpha_bias (3,), st_sigma_rad (3,) measured and st_sigma_datasheet_rad (3,)
+    about each nominal axis, bias_correlation_time_s, and the curves: readings {taus_s,
+    adev, adev_err} and phase {taus_s, mdev, mdev_lo, mdev_hi, model}, rad/s.
     """
     import allantools  # here: it loads scipy.stats into the process
     from scipy.spatial.transform import Rotation
@@ -193,17 +198,17 @@ def flight_allan(t_gyro_ns: np.ndarray, readings: np.ndarray, t_st_ns: np.ndarra
     edges = np.concatenate([[tg[0] - round(dt * 1e9)], tg]) * 1e-9
     widths = np.diff(edges)
     theta_g = np.vstack([np.zeros(3), np.cumsum(y * widths[:, None], axis=0)])
-    tsec = ts * 1e-9
-    inside = (tsec >= edges[0]) & (tsec <= edges[-1])
-    tsec, q = tsec[inside], q[inside]
-    if len(tsec) < 16:
+    inside = (ts * 1e-9 >= edges[0]) & (ts * 1e-9 <= edges[-1])
+    ts, q = ts[inside], q[inside]
+    if len(ts) < 16:
         return out
+    tsec = ts * 1e-9
     rot = Rotation.from_quat(q)
     inc = (rot[:-1].inv() * rot[1:]).as_rotvec()
     theta_st = np.vstack([np.zeros(3), np.cumsum(inc, axis=0)]) @ axes.T
     phase = np.column_stack([np.interp(tsec, edges, theta_g[:, i]) for i in range(3)]) \
         - theta_st
-    d_st = float(np.median(np.diff(tsec)))
+    d_st = float(np.median(np.diff(ts))) * 1e-9  # samples taken as equally spaced
     n_ph = len(phase)
     ms = [int(m) for m in 2 ** np.arange(0, 40) if 3 * m < n_ph]
     taus = np.array(ms) * d_st

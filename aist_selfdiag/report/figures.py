@@ -549,42 +549,72 @@ def _fig_post(report: dict[str, Any], stage: str, topic: str, prev: str, number:
 
 
 def _fig_allan(report: dict[str, Any], path: Path) -> Path | None:
-    """Allan deviation of the raw FOG readings in a hold, deg/h, with ARW and BI marked."""
-    allan = report.get('noise', {}).get('_allan')
-    if not allan or 'taus_s' not in allan or 'adev' not in allan:
+    """Allan curves of the flight estimate (deg/h): readings alone and gyro minus star tracker.
+
+    The readings' Allan deviation (the body's motion lifts it above ~0.4 s), the ARW line
+    N/sqrt(tau) read off its shortest taus, the modified Allan deviation of gyro angle minus
+    star-tracker angle with its intervals, the fitted model (star tracker + ARW +
+    Gauss-Markov bias) and the tau at which the bias instability is read.
+    """
+    from matplotlib.lines import Line2D
+
+    noise = report.get('noise', {})
+    allan = noise.get('_allan')
+    if not allan or not allan.get('readings'):
         return None
-    taus = np.asarray(allan['taus_s'], dtype=float)
-    if taus.size == 0:
+    k = RAD2DEG * 3600.0
+    rd, ph = allan['readings'], allan.get('phase')
+    taus_r = np.asarray(rd['taus_s'], dtype=float)
+    if taus_r.size == 0:
         return None
-    adev = np.asarray(allan['adev'], dtype=float).reshape(-1, taus.size) * RAD2DEG * 3600.0
-    err = allan.get('adev_err')
-    err = None if err is None else np.asarray(err, float).reshape(adev.shape) * RAD2DEG * 3600
-    arw = allan.get('arw_deg_rt_h')
-    bi = allan.get('bias_instability_deg_h')
+    adev_r = np.asarray(rd['adev'], dtype=float).reshape(3, -1) * k
+    arw = np.asarray(allan['arw_deg_rt_h'], dtype=float)
+    bi = np.asarray(allan['bias_instability_deg_h'], dtype=float)
+    arw_iv = np.asarray(allan['arw_interval_deg_rt_h'], dtype=float).reshape(3, 2)
+    bi_iv = np.asarray(allan['bias_instability_interval_deg_h'], dtype=float).reshape(3, 2)
     fig, (ax,) = _figure()
-    for i in range(adev.shape[0]):
-        label = f'FOG {AXES[i]}'
-        if arw is not None and bi is not None:
-            label += f': ARW {float(arw[i]):.4f} deg/√h, BI {float(bi[i]):.3f} deg/h'
-        if err is not None:
-            ax.errorbar(taus, adev[i], yerr=err[i], color=COLORS[i], lw=1.2, marker='o',
+    for i in range(3):
+        c = COLORS[i]
+        ax.plot(taus_r, adev_r[i], color=c, lw=0.8, ls='-', marker='x', ms=3, alpha=0.6)
+        if np.isfinite(arw[i]):
+            ax.plot(taus_r, 60.0 * arw[i] / np.sqrt(taus_r), color=c, lw=0.7, ls=':')
+        label = (f'FOG {AXES[i]}: ARW {arw[i]:.3g} [{arw_iv[i, 0]:.3g}, {arw_iv[i, 1]:.3g}]'
+                 ' deg/√h')
+        if np.isfinite(bi[i]):
+            label += f', BI {bi[i]:.2g} [{bi_iv[i, 0]:.2g}, {bi_iv[i, 1]:.2g}] deg/h'
+        if ph is not None:
+            taus_p = np.asarray(ph['taus_s'], dtype=float)
+            md = np.asarray(ph['mdev'], dtype=float).reshape(3, -1)[i] * k
+            lo = np.asarray(ph['mdev_lo'], dtype=float).reshape(3, -1)[i] * k
+            hi = np.asarray(ph['mdev_hi'], dtype=float).reshape(3, -1)[i] * k
+            ax.errorbar(taus_p, md, yerr=[md - lo, hi - md], color=c, lw=1.2, marker='o',
                         ms=3, capsize=2, label=label)
+            model = np.asarray(ph['model'], dtype=float).reshape(3, -1)[i] * k
+            ax.plot(taus_p, model, color=c, lw=0.8, ls='--')
         else:
-            ax.plot(taus, adev[i], color=COLORS[i], lw=1.2, marker='o', ms=3, label=label)
-        if arw is not None:
-            ax.plot(taus, 60.0 * float(arw[i]) / np.sqrt(taus), color=COLORS[i], lw=0.7,
-                    ls=':', label='ARW line N/√τ' if i == 0 else None)
-        if bi is not None:
-            ax.axhline(0.664 * float(bi[i]), color=COLORS[i], lw=0.7, ls='--',
-                       label='0.664 · bias instability' if i == 0 else None)
+            ax.plot([], [], color=c, marker='o', label=label)
+    if allan.get('tau_bias_s'):
+        ax.axvline(float(allan['tau_bias_s']), color='0.4', lw=0.8, ls='-.')
     ax.set(xscale='log', yscale='log', xlabel='averaging time τ (s)',
            ylabel='Allan deviation (deg/h)')
-    window = report.get('noise', {}).get('allan_window_s')
+    window = noise.get('allan_window_s')
+    level = allan.get('ci')
     if window:
-        ax.text(0.99, 0.98, f'raw readings, hold {window[0]:.0f}–{window[1]:.0f} s',
+        ax.text(0.99, 0.98, f'flight data only, hold {window[0]:.0f}–{window[1]:.0f} s'
+                + (f', {100 * level:.0f} % intervals' if level else ''),
                 transform=ax.transAxes, ha='right', va='top', fontsize=8)
     ax.grid(alpha=0.3, which='both')
-    _finish(fig, [ax], 'Allan deviation of the FOG readings', ncol=2)
+    styles = [
+        Line2D([], [], color='0.3', lw=0.8, marker='x', ms=3,
+               label='readings alone: Allan dev. (motion above ~0.4 s)'),
+        Line2D([], [], color='0.3', lw=0.7, ls=':', label='ARW line N/√τ'),
+        Line2D([], [], color='0.3', lw=1.2, marker='o', ms=3,
+               label='gyro − star tracker: modified Allan dev.'),
+        Line2D([], [], color='0.3', lw=0.8, ls='--',
+               label='fit: star tracker + ARW + Gauss-Markov bias'),
+        Line2D([], [], color='0.4', lw=0.8, ls='-.', label='τ of the bias instability'),
+    ]
+    _finish(fig, [ax], 'Allan deviation of the FOGs from flight data', extra=styles, ncol=1)
     return _save(fig, path)
 
 

@@ -16,7 +16,7 @@ from aist_selfdiag.report.mismatch import (
     mismatch_stats,
     turn_intervals,
 )
-from aist_selfdiag.runtime.config import truth_summary, vec
+from aist_selfdiag.runtime.config import num, truth_summary, vec
 
 STREAM_TOPICS = {
     '/fog/imu': 'imu',
@@ -137,6 +137,8 @@ def build_report(bag: Path, params: dict[str, Any], scenario, wall_time_s: float
             report['calibration_applied'] = applied[0]
     noise = streams.messages.get('/noise/estimate', [])
     report['noise'] = noise_summary(streams, noise, params, full)
+    if report['noise']:
+        report['noise']['truth_check'] = noise_truth_check(report['noise'], truth)
     diags = streams.messages.get('/diagnostics', [])
     report['diagnostics'] = diagnostics_summary(diags, verdicts or [])
     faults, unexplained = fault_report(getattr(scenario, 'faults', ()), diags)
@@ -152,8 +154,15 @@ def build_report(bag: Path, params: dict[str, Any], scenario, wall_time_s: float
 
 def noise_summary(streams: Streams, noise_msgs: list, params: dict[str, Any],
                   window: tuple[float, float]) -> dict[str, Any]:
-    """Formula (11)'s last estimate and the Allan-deviation figures of the raw gyro."""
-    from aist_selfdiag.onboard.allan import allan_summary
+    """Formula (11)'s last estimate, and ARW and bias instability from flight data only.
+
+    The ARW and bias instability use the raw readings (/fog/imu), the star-tracker attitudes
+    and the longest hold of /maneuver/phase, with the nominal parameters (FOG axes, the bias
+    correlation time, the star tracker's datasheet noise and boresight): no truth
+    (onboard.allan.flight_allan). window (s) is the run's; the hold lies inside it.
+    """
+    from aist_selfdiag.common.units import ARCSEC
+    from aist_selfdiag.onboard.allan import flight_allan
 
     out: dict[str, Any] = {}
     if noise_msgs:
@@ -165,23 +174,61 @@ def noise_summary(streams: Streams, noise_msgs: list, params: dict[str, Any],
         out['samples'] = int(last.samples)
     hold = _longest_hold(streams.phases)
     t_fog, reading = streams.get('/fog/imu')
-    t_true, w_true = streams.get('/truth/angular_velocity')
-    if hold is not None and t_fog.size and t_true.size:
-        ia, ib = align(t_fog, t_true)
-        t = t_fog[ia] * 1e-9
-        sel = (t > hold[0]) & (t <= hold[1])
-        if sel.sum() > 1000:
-            # The instrument's own error: reading minus the nominal projection of the true
-            # rate, so the spacecraft's residual motion does not enter the Allan deviation.
-            nominal = vec(params, 'fog.nominal_axes', 9).reshape(3, 3)
-            error = reading[ia][sel] - w_true[ib][sel] @ nominal.T
-            rate_hz = float(params['fog.rate_hz'])
-            allan = allan_summary(error, rate_hz)
-            out['allan_window_s'] = list(hold)
-            out['arw_deg_rt_h'] = [_clean(x) for x in np.asarray(allan['arw_deg_rt_h'])]
-            out['bias_instability_deg_h'] = [
-                _clean(x) for x in np.asarray(allan['bias_instability_deg_h'])]
-            out['_allan'] = allan
+    t_st, q_st = streams.get('/star_tracker/attitude')
+    if hold is None or not t_fog.size or not t_st.size:
+        return out
+    hold = (max(hold[0], window[0]), min(hold[1], window[1]))
+    allan = flight_allan(
+        t_fog, reading, t_st, q_st, vec(params, 'fog.nominal_axes', 9).reshape(3, 3), hold,
+        num(params, 'star_tracker.sigma_cross_arcsec') * ARCSEC,
+        num(params, 'star_tracker.sigma_about_arcsec') * ARCSEC,
+        vec(params, 'star_tracker.boresight_body', 3),
+        num(params, 'fog.bias_correlation_time_s'))
+    if allan['used_window_s'] is None:
+        return out
+    out['allan_window_s'] = [float(x) for x in allan['used_window_s']]
+    out['allan_hold_s'] = [float(x) for x in hold]
+    out['allan_method'] = ('ARW: readings alone, Allan variance at the shortest taus; '
+                           'bias instability: Gauss-Markov 1-sigma from the modified Allan '
+                           'variance of gyro angle minus star-tracker angle')
+    out['interval_level'] = allan['ci']
+    out['arw_deg_rt_h'] = _lists(np.asarray(allan['arw_deg_rt_h']))
+    out['arw_interval_deg_rt_h'] = _lists(np.asarray(allan['arw_interval_deg_rt_h']))
+    out['bias_instability_deg_h'] = _lists(np.asarray(allan['bias_instability_deg_h']))
+    out['bias_instability_interval_deg_h'] = _lists(
+        np.asarray(allan['bias_instability_interval_deg_h']))
+    out['bias_tau_s'] = allan['tau_bias_s']
+    out['bias_correlation_time_s'] = allan['bias_correlation_time_s']
+    out['bias_edf'] = _lists(np.asarray(allan['edf_bias']))
+    out['star_tracker_sigma_arcsec'] = _lists(np.asarray(allan['st_sigma_rad']) / ARCSEC)
+    out['star_tracker_sigma_datasheet_arcsec'] = _lists(
+        np.asarray(allan['st_sigma_datasheet_rad']) / ARCSEC)
+    out['_allan'] = allan
+    return out
+
+
+def noise_truth_check(noise: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
+    """The flight ARW and bias instability against the simulated truth (for the report only)."""
+    from aist_selfdiag.common.units import DEG_H, DEG_RT_H
+
+    out: dict[str, Any] = {}
+    for key, ikey, tkey, unit in (
+            ('arw_deg_rt_h', 'arw_interval_deg_rt_h', 'arw_rad_rt_s', DEG_RT_H),
+            ('bias_instability_deg_h', 'bias_instability_interval_deg_h',
+             'bias_instability_rad_s', DEG_H)):
+        if key not in noise or tkey not in truth:
+            continue
+        tru = np.asarray(truth[tkey], dtype=float) * np.ones(3) / unit
+        est = np.asarray(_nan(noise[key]), dtype=float)
+        iv = np.asarray(_nan(noise[ikey]), dtype=float)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ratio = est / tru - 1.0  # None where the truth is 0 or there is no estimate
+        out[key] = {
+            'truth': _lists(tru),
+            'error_ratio': _lists(ratio),
+            'truth_in_interval': [bool(lo <= t <= hi) if np.isfinite(lo + hi) else None
+                                  for t, (lo, hi) in zip(tru, iv)],
+        }
     return out
 
 
@@ -313,17 +360,39 @@ def markdown(report: dict[str, Any], figures: list[Path], out: Path) -> str:
     noise = report.get('noise', {})
     if noise:
         lines += ['## Noise', '']
-        rows = [('formula (11) sigma (deg/s)', noise.get('sigma_rad_s'), RAD2DEG),
-                ('Allan ARW (deg/√h)', noise.get('arw_deg_rt_h'), 1.0),
-                ('Allan bias instability (deg/h)', noise.get('bias_instability_deg_h'), 1.0)]
+        level = noise.get('interval_level')
+        rows = [('formula (11) sigma (deg/s)', noise.get('sigma_rad_s'), None, RAD2DEG),
+                ('ARW (deg/√h)', noise.get('arw_deg_rt_h'),
+                 noise.get('arw_interval_deg_rt_h'), 1.0),
+                ('bias instability, GM 1σ (deg/h)', noise.get('bias_instability_deg_h'),
+                 noise.get('bias_instability_interval_deg_h'), 1.0)]
         lines += ['| quantity | X | Y | Z |', '| --- | --- | --- | --- |']
-        for label, vals, k in rows:
+        for label, vals, ivs, k in rows:
             if vals:
+                cells = [f'{v * k:.3g}' if v is not None else '-' for v in vals]
+                if ivs:
+                    cells = [c + (f' [{iv[0] * k:.3g}, {iv[1] * k:.3g}]'
+                                  if iv[0] is not None and iv[1] is not None else '')
+                             for c, iv in zip(cells, ivs)]
+                lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
+        check = noise.get('truth_check', {})
+        for key, label in (('arw_deg_rt_h', 'truth ARW (deg/√h)'),
+                           ('bias_instability_deg_h', 'truth bias instability (deg/h)')):
+            if key in check:
                 lines.append(f'| {label} | ' + ' | '.join(
-                    f'{v * k:.3g}' if v is not None else '-' for v in vals) + ' |')
+                    f'{v:.3g}' for v in check[key]['truth']) + ' |')
         if noise.get('allan_window_s'):
-            w = noise['allan_window_s']
-            lines += ['', f'Allan deviation over the raw gyro in the hold {w[0]:.0f}–{w[1]:.0f} s.']
+            w, tau = noise['allan_window_s'], noise.get('bias_tau_s')
+            tc = noise.get('bias_correlation_time_s', float('nan'))
+            bias = (f'bias instability from the modified Allan variance of gyro angle minus '
+                    f'star-tracker angle at τ = {tau:.0f} s, as the Gauss-Markov σ with the '
+                    f'datasheet correlation time {tc:.0f} s' if tau else
+                    f'no bias instability (the hold is shorter than a quarter of the '
+                    f'correlation time {tc:.0f} s)')
+            lines += ['', f'Flight data only, hold {w[0]:.0f}–{w[1]:.0f} s: ARW from the raw '
+                      f'readings at the shortest averaging times; {bias}'
+                      + (f'; intervals {100 * level:.0f} %.' if level else '.')
+                      + ' The truth rows are the simulation\'s, for checking.']
         lines.append('')
     errs = report.get('calibration_errors', {})
     if errs:
