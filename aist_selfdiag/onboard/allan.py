@@ -220,7 +220,15 @@ def flight_allan(t_gyro_ns: np.ndarray, readings: np.ndarray, t_st_ns: np.ndarra
     k_star = usable[-1] if usable and t_len >= MIN_BIAS_HOLD * tc else None
     out['tau_bias_s'] = float(taus[k_star]) if k_star is not None else None
     mdevs, los, his, models = [], [], [], []
+    nan_tau = np.full(len(ms), np.nan)
     for i in range(3):
+        if not math.isfinite(n_rad[i]):  # no white noise measured (a stuck channel)
+            out['st_sigma_rad'][i] = math.nan
+            mdevs.append(nan_tau)
+            los.append(nan_tau)
+            his.append(nan_tau)
+            models.append(nan_tau)
+            continue
         _, md, _, _ = allantools.mdev(phase[:, i], rate=1.0 / d_st, data_type='phase',
                                       taus=taus)
         md = np.asarray(md)
@@ -293,6 +301,8 @@ def _white_fit(taus: np.ndarray, v: np.ndarray, cov_unit: np.ndarray) -> tuple[f
     cov_unit: covariance of the AVAR * tau values for white noise of unit N^2; scaled by the
     estimate (one refinement), so the variance is that of white noise at the fitted level.
     """
+    if not np.all(np.isfinite(v)) or v[0] <= 0.0:  # a constant channel (a stuck gyro)
+        return math.nan, math.nan
     a = np.column_stack([np.ones_like(taus), taus ** 3])[:, :min(2, len(taus))]
     if len(taus) == 1:
         return float(v[0]), float(cov_unit[0, 0] * v[0] ** 2)

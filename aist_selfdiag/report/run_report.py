@@ -181,7 +181,7 @@ def pointing(streams: Streams, duration_s: float, post: tuple[float, float],
     if not t_ref.size or not t_true.size:
         return {}
     t_s, err = attitude_error_deg(t_ref, q_ref, t_true, q_true)
-    windows = {'calibrated': post}
+    windows = {'calibrated': post} if post != (0.0, duration_s) else {}
     for f in faults:
         if f.get('channel') and f.get('detected_s') is not None:
             windows[f"after_fault_fog{f['channel']}"] = (f['detected_s'], duration_s)
