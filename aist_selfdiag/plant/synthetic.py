@@ -2,7 +2,17 @@
 
 No dynamics: the body rests, then follows a plan of rate- and acceleration-limited
 eigenaxis turns (common.slew.SlewProfile) separated by dwells, so the true attitude and
-mean rates are known in closed form. Readings follow the project's FOG error model
+mean rates are known in closed form. Optionally the turn axis wanders in the body frame, as
+it does in closed loop: during a turn of angle Theta the body rate is
+    w(t) = |w_slew(t)| (cos(d s) a + sin(d s) m),  s = sin(2 pi |theta(t)| / Theta),
+a the signed turn axis, m = wander_direction(axis) (perpendicular to it) and d =
+wander_rad: the rate direction swings by up to d towards m and back, once each way, and its
+body-frame integral is int (cos(d s) a + sin(d s) m) dtheta (Gauss-Legendre in theta,
+exact to rounding). The attitude is then integrated from the rate, q <- q (x) exp(dPhi)
+with dPhi the exact body integral over steps of at most 0.1 s (error <= h^3 / 12 |w x w'|
+per step, about 1e-15 rad at 1 deg/s). To first order in d the finite rotation of such a
+turn exceeds the body integral by -(d Theta^2 / (2 pi)) (a x m) (the Bortz coning term).
+Readings follow the project's FOG error model
 (plant.fog.FogModel, same random stream, vectorised) and star-tracker samples its noise
 model (q_true (x) exp(eps), eps in the body frame); invalid samples are all-zero quaternions.
 Times are integer nanoseconds from t = 0; rates rad/s; quaternions (x, y, z, w), body in ECI.
@@ -18,6 +28,7 @@ from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from aist_selfdiag.common.geometry import boresight_frame, sensitive_axes
+from aist_selfdiag.common.quaternion import qexp, qmul
 from aist_selfdiag.common.slew import SlewProfile
 from aist_selfdiag.plant.fog import FogModel, FogParams
 from aist_selfdiag.plant.star_tracker import StarTrackerParams
@@ -88,8 +99,54 @@ def profile_angle_rate(prof: SlewProfile, t: np.ndarray) -> tuple[np.ndarray, np
     return sign * theta, sign * np.where(inside, w, 0.0)
 
 
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)  # nodes and weights on [-1, 1]
+_WANDER_STEP_S = 0.1  # longest attitude integration step of a wandering turn
+
+
+def wander_direction(axis_body: np.ndarray) -> np.ndarray:
+    """Unit body vector m perpendicular to the turn axis towards which a wandering axis swings.
+
+    m = the body axis after the one most aligned with the turn axis (X -> Y -> Z -> X), its
+    component along the turn axis removed: a turn about X wanders towards Y, about Y towards
+    Z, about Z towards X.
+    """
+    a = np.asarray(axis_body, dtype=float)
+    a = a / np.linalg.norm(a)
+    b = np.eye(3)[(int(np.argmax(np.abs(a))) + 1) % 3]
+    m = b - (b @ a) * a
+    return m / np.linalg.norm(m)
+
+
+def _wander_angle(prof: SlewProfile, mag: np.ndarray, wander_rad: float) -> np.ndarray:
+    """Body angle vector (N, 3) after turning by mag (N,) rad of a wandering turn (module doc)."""
+    big = abs(prof.angle)
+    a_hat = prof.axis * (1.0 if prof.angle >= 0.0 else -1.0)
+    m = wander_direction(prof.axis)
+    x = mag[:, None] * (0.5 * (1.0 + _GL_X))  # (N, 24) nodes on [0, mag]
+    s = np.sin(2.0 * math.pi * x / big)
+    along = 0.5 * mag * (np.cos(wander_rad * s) @ _GL_W)
+    across = 0.5 * mag * (np.sin(wander_rad * s) @ _GL_W)
+    return along[:, None] * a_hat + across[:, None] * m
+
+
+def _wander_rotations(prof: SlewProfile, t: np.ndarray, wander_rad: float) -> Rotation:
+    """Body rotation accumulated during a wandering turn up to times t (s), integrated."""
+    n_steps = max(1, math.ceil(prof.duration / _WANDER_STEP_S))
+    inside = t[(t > prof.t_start) & (t < prof.t_end)]
+    grid = np.union1d(np.linspace(prof.t_start, prof.t_end, n_steps + 1), inside)
+    theta, _ = profile_angle_rate(prof, grid)
+    angle = _wander_angle(prof, np.abs(theta), wander_rad)
+    q = [0.0, 0.0, 0.0, 1.0]
+    quats = [q]
+    for d in np.diff(angle, axis=0).tolist():
+        q = qmul(q, qexp(d[0], d[1], d[2]))
+        quats.append(q)
+    idx = np.searchsorted(grid, np.clip(t, prof.t_start, prof.t_end))
+    return Rotation.from_quat(np.array(quats)[idx])
+
+
 def _kinematics(
-    profiles: list[SlewProfile], q0: np.ndarray, t: np.ndarray
+    profiles: list[SlewProfile], q0: np.ndarray, t: np.ndarray, wander_rad: float = 0.0
 ) -> tuple[Rotation, np.ndarray, np.ndarray]:
     """(attitude at t, instantaneous body rate (N, 3), cumulative body angle vector (N, 3))."""
     rot = Rotation.from_quat(np.tile(q0, (len(t), 1)))
@@ -97,9 +154,19 @@ def _kinematics(
     angle = np.zeros((len(t), 3))
     for prof in profiles:
         theta, w = profile_angle_rate(prof, t)
-        rot = rot * Rotation.from_rotvec(theta[:, None] * prof.axis)
-        rate += w[:, None] * prof.axis
-        angle += theta[:, None] * prof.axis
+        if wander_rad == 0.0 or prof.angle == 0.0:
+            rot = rot * Rotation.from_rotvec(theta[:, None] * prof.axis)
+            rate += w[:, None] * prof.axis
+            angle += theta[:, None] * prof.axis
+            continue
+        rot = rot * _wander_rotations(prof, t, wander_rad)
+        mag = np.abs(theta)
+        s = np.sin(2.0 * math.pi * mag / abs(prof.angle))
+        a_hat = prof.axis * (1.0 if prof.angle >= 0.0 else -1.0)
+        m = wander_direction(prof.axis)
+        rate += np.abs(w)[:, None] * (np.cos(wander_rad * s)[:, None] * a_hat
+                                      + np.sin(wander_rad * s)[:, None] * m)
+        angle += _wander_angle(prof, mag, wander_rad)
     return rot, rate, angle
 
 
@@ -135,8 +202,12 @@ def synthetic_run(
     plan: Sequence[PlanItem] = (),
     hold0_s: float = 30.0,
     q0: np.ndarray | None = None,
+    wander_rad: float = 0.0,
 ) -> dict:
     """Readings and star-tracker samples for a rest of hold0_s then the plan's turns.
+
+    wander_rad > 0: the axis of every turn wanders by up to this angle in the body frame
+    (module doc); the segments keep the nominal turn axes.
 
     Gyro sample k (k = 1..N) at t_k = k / gyro_hz is the mean over (t_{k-1}, t_k]; star
     tracker samples at m / st_hz (m = 0..M-1), invalid (all zeros) above st.max_rate_rad_s.
@@ -153,13 +224,13 @@ def synthetic_run(
     t_gyro_ns = np.arange(1, n + 1, dtype=np.int64) * dt_ns
     dt = dt_ns * 1e-9
     t_edges = np.arange(0, n + 1, dtype=np.int64) * dt_ns * 1e-9
-    _, _, angle = _kinematics(profiles, q0, t_edges)
+    _, _, angle = _kinematics(profiles, q0, t_edges, wander_rad)
     omega_mean = np.diff(angle, axis=0) / dt
     readings, bias = fog_readings(fog, np.random.default_rng(fog_ss), omega_mean, dt)
 
     m = int(t_end * 1e9 // st_ns) + 1
     t_st_ns = np.arange(m, dtype=np.int64) * st_ns
-    rot_true, rate, _ = _kinematics(profiles, q0, t_st_ns * 1e-9)
+    rot_true, rate, _ = _kinematics(profiles, q0, t_st_ns * 1e-9, wander_rad)
     sig = np.array([st.sigma_cross_rad, st.sigma_cross_rad, st.sigma_about_rad])
     noise_map = boresight_frame(st.boresight_body).T * sig
     z = np.random.default_rng(st_ss).standard_normal((m, 3))
