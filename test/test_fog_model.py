@@ -59,10 +59,31 @@ def test_axis_partials_match_finite_differences():
         np.testing.assert_allclose(analytic, numeric, atol=1e-9)
 
 
+# The identity mounting's instrument frames (x = nominal axis, then y, z), as in the
+# geometry's definition: FOG 1 (X, Y, Z), FOG 2 (Y, Z, X), FOG 3 (Z, X, Y).
+FRAMES = [np.eye(3)[[0, 1, 2]].T, np.eye(3)[[1, 2, 0]].T, np.eye(3)[[2, 0, 1]].T]
+
+
+def axes_from_rotations(mis: np.ndarray) -> np.ndarray:
+    """Sensitive axes by explicit rotations of each instrument x-axis: by beta about -y
+    (tilting it towards z), then by alpha about z (towards y)."""
+    rows = []
+    for c, (alpha, beta) in zip(FRAMES, mis):
+        tilt = Rotation.from_rotvec([0.0, 0.0, alpha]) * Rotation.from_rotvec([0.0, -beta, 0.0])
+        rows.append(c @ tilt.apply([1.0, 0.0, 0.0]))
+    return np.array(rows)
+
+
+def test_sensitive_axes_are_the_rotated_instrument_axes():
+    for mis in (MIS, 100.0 * MIS):  # small and large (0.1-0.3 rad) angles
+        np.testing.assert_allclose(sensitive_axes(np.eye(3), mis), axes_from_rotations(mis),
+                                   rtol=0.0, atol=1e-15)
+
+
 def test_measurement_matrix():
     p = datasheet_defaults()
-    expected = np.diag(1.0 + p.scale_factor_error) @ sensitive_axes(p.nominal_axes, MIS)
-    np.testing.assert_allclose(measurement_matrix(p), expected, rtol=1e-15)
+    expected = (1.0 + p.scale_factor_error)[:, None] * axes_from_rotations(p.misalignment_rad)
+    np.testing.assert_allclose(measurement_matrix(p), expected, rtol=0.0, atol=1e-15)
 
 
 def test_datasheet_defaults_units():
@@ -106,7 +127,7 @@ def test_mean_reading_under_rotation():
     n, dt = 20_000, 0.1
     omega = np.radians([1.0, -0.5, 0.8])
     y = run(FogModel(p, np.random.default_rng(2)), omega, n, dt)
-    expected = (1 + p.scale_factor_error) * (sensitive_axes(np.eye(3), MIS) @ omega)
+    expected = (1 + p.scale_factor_error) * (axes_from_rotations(MIS) @ omega)
     expected = expected + p.bias_rad_s
     sigma = p.arw_rad_rt_s * math.sqrt(p.rate_hz)
     assert np.all(np.abs(y.mean(axis=0) - expected) < 4 * sigma / math.sqrt(n))
