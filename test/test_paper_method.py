@@ -140,8 +140,8 @@ def test_generator_wanders_the_turn_axis_by_the_stated_angle():
         assert WANDER_RAD * (1.0 - 1e-4) <= tilt.max() <= WANDER_RAD * (1.0 + 1e-9)
         m = wander_direction(prof.axis)
         assert float(m @ a_hat) == pytest.approx(0.0, abs=1e-15)
-        # Consistency: the star tracker's attitude is the gyro's rates integrated. Over
-        # 0.1 s steps the coning error is h^3 / 12 |w x w'| <= 1e-16 rad per step.
+        # Consistency: the star tracker's attitude is the gyro's mean rates integrated
+        # sample by sample (the generator's steps are the gyro samples), to rounding.
         s0, s1 = np.searchsorted(t_st, [prof.t_start - 1e-6, prof.t_end + 1e-6])
         rot = rot_true[s0]
         for k in range(s0, s1 - 1):

@@ -9,12 +9,14 @@ a the signed turn axis, m = wander_direction(axis) (perpendicular to it) and d =
 wander_rad: the rate direction swings by up to d towards m and back, once each way, and its
 body-frame integral is int (cos(d s) a + sin(d s) m) dtheta (Gauss-Legendre in theta,
 exact to rounding). The attitude is then integrated from the rate, q <- q (x) exp(dPhi)
-with dPhi the exact body integral over steps of at most 0.1 s (error <= h^3 / 12 |w x w'|
-per step, about 1e-15 rad at 1 deg/s). To first order in d the finite rotation of such a
-turn exceeds the body integral by -(d Theta^2 / (2 pi)) (a x m) (the Bortz coning term).
-Readings follow the project's FOG error model
-(plant.fog.FogModel, same random stream, vectorised) and star-tracker samples its noise
-model (q_true (x) exp(eps), eps in the body frame); invalid samples are all-zero quaternions.
+with dPhi the exact body integral over steps of at most 0.1 s; the coning left out within
+a step, h^3 / 12 |w x w'|, is 2e-12 rad per step for 150 arcsec at 1 deg/s over 60 deg,
+2e-9 rad over the turn. To first order in d and to leading order in Theta the finite
+rotation of such a turn exceeds its body integral by -(d Theta^2 / (2 pi)) (a x m), the
+Bortz coning term (26 arcsec for 150 arcsec over 60 deg). Readings follow the project's FOG
+error model (plant.fog.FogModel, same random stream, vectorised) and star-tracker samples
+its noise model (q_true (x) exp(eps), eps in the body frame); invalid samples are all-zero
+quaternions.
 Times are integer nanoseconds from t = 0; rates rad/s; quaternions (x, y, z, w), body in ECI.
 """
 
