@@ -15,7 +15,8 @@ from aist_selfdiag.report.job import CONTEXT
 
 def test_report_process_loads_neither_ros_nor_the_models():
     code = ('import sys\n'
-            'import aist_selfdiag.report.job, aist_selfdiag.report.run_report, aist_selfdiag.report.figures\n'
+            'import aist_selfdiag.report.job, aist_selfdiag.report.run_report\n'
+            'import aist_selfdiag.report.figures\n'
             'import aist_selfdiag.runtime.scenario\n'
             'bad = [m for m in ("rclpy", "scipy.spatial", "allantools") if m in sys.modules]\n'
             'print(",".join(bad))\n')

@@ -67,7 +67,8 @@ PARAM_CASES = [
     Case('correlation_time_negative', {'fog.bias_correlation_time_s': -1.0},
          ('fog.bias_correlation_time_s',)),
     # any number finite
-    Case('bias_inf', {'plant.fog.bias_deg_h': [2.0, -INF, 4.0]}, ('plant.fog.bias_deg_h', 'finite')),
+    Case('bias_inf', {'plant.fog.bias_deg_h': [2.0, -INF, 4.0]},
+         ('plant.fog.bias_deg_h', 'finite')),
     Case('raan_nan', {'orbit.raan_deg': NAN}, ('orbit.raan_deg', 'finite')),
     Case('gain_inf', {'controller.natural_frequency_rad_s': INF},
          ('controller.natural_frequency_rad_s', 'finite')),
