@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections import Counter
 
+import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader
+from truth_checks import predicted_raw_turn_means, raw_turn_tolerance_deg_s
 
 from aist_selfdiag.bag.types import typestore
 from aist_selfdiag.runtime import graph
@@ -66,9 +68,16 @@ def test_message_counts_match_rates_and_publishers(quick_seed7):
         assert counts[topic] == n, topic
 
 
-def test_raw_mismatch_is_reported_per_axis(quick_seed7):
+def test_raw_mismatch_matches_the_truths_prediction(quick_seed7):
+    # The largest per-turn mean raw mismatch per axis against the noise-free prediction
+    # from the true rates and the drawn FOG errors (truth_checks), within 4 sigma of the
+    # turn mean's noise (and 3 sigma of bias wander).
     raw = quick_seed7.report['mismatch_deg_s']['raw']
-    assert len(raw['rms']) == 3 and len(raw['max_abs']) == 3
-    # The configured errors (1000-2500 ppm, 1-3 mrad, 2-4 deg/h) at 1 deg/s give a few
-    # thousandths of a deg/s; a broken pipeline gives zero, noise only, or far more.
-    assert 1e-3 < max(raw['max_abs']) < 3e-2
+    truth = quick_seed7.report['truth']
+    turns = predicted_raw_turn_means(quick_seed7.bag, truth)
+    assert len(turns) >= 9  # six turns and three calibration turns
+    predicted = np.max([np.abs(m) for m, _ in turns.values()], axis=0)
+    tol = raw_turn_tolerance_deg_s(truth, min(n for _, n in turns.values()))
+    assert np.all(np.abs(np.asarray(raw['turn_mean_abs_max']) - predicted) <= tol), (
+        raw['turn_mean_abs_max'], predicted, tol)
+    assert np.all(predicted > 10 * tol)  # the errors are far above the noise: it can fail

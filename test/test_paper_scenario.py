@@ -1,16 +1,20 @@
-"""The paper's scenario, seed 1, live: the self-diagnosis result the project exists for."""
+"""The paper's scenario, seed 1, live, realistic knowledge (the default): the self-diagnosis
+result the project exists for, with the plant drawn off the nominal model the on-board
+software knows (DESIGN 4a).
+"""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from conftest import RunResult, run_all
+from truth_checks import predicted_raw_turn_means, raw_turn_tolerance_deg_s
 
-DEG_H = math.pi / 180.0 / 3600.0
-ARCSEC = math.pi / 180.0 / 3600.0
 FIGURES = ('fig01', 'fig03', 'fig04', 'fig05', 'fig06', 'fig07', 'fig09', 'fig10', 'fig11',
            'fig12', 'fig13', 'fig14')
+KEYS = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad')
 
 
 @pytest.fixture(scope='module')
@@ -22,6 +26,7 @@ def paper(tmp_path_factory) -> RunResult:
 
 def test_paper_run_completes_with_table_report_and_figures(paper):
     assert paper.proc.returncode == 0, paper.proc.stderr
+    assert paper.report['knowledge'] == 'realistic'
     out = paper.proc.stdout
     for stage in ('raw rms', 'calibrated rms', 'denoised rms'):
         assert stage in out
@@ -30,37 +35,38 @@ def test_paper_run_completes_with_table_report_and_figures(paper):
     assert (paper.out / 'report.md').read_text().count('![') >= len(FIGURES)
 
 
+def test_raw_mismatch_matches_the_truths_prediction(paper):
+    raw = paper.report['mismatch_deg_s']['raw']
+    truth = paper.report['truth']
+    turns = predicted_raw_turn_means(paper.bag, truth)
+    predicted = np.max([np.abs(m) for m, _ in turns.values()], axis=0)
+    tol = raw_turn_tolerance_deg_s(truth, min(n for _, n in turns.values()))
+    assert np.all(np.abs(np.asarray(raw['turn_mean_abs_max']) - predicted) <= tol)
+
+
 def test_mismatch_stages_reach_the_papers_result(paper):
     m = paper.report['mismatch_deg_s']
-    assert 0.003 <= max(m['raw']['max_abs']) <= 0.01            # the paper: 0.006
-    sigma = [s * 180.0 / math.pi for s in paper.report['truth']['noise_sigma_rad_s']]
-    assert max(m['calibrated']['turn_mean_abs_max']) < 5e-5
-    for rms, s in zip(m['calibrated']['rms'], sigma):
-        assert abs(rms - s) <= 0.1 * s
-    assert max(m['denoised']['rms']) <= 1e-5                    # the paper: 0.00001
     assert m['calibrated']['window_s'][0] == 11100.0
+    # Calibrated: no systematic part left, every per-turn |mean| below the paper's 0.00001.
+    assert max(m['calibrated']['turn_mean_abs_max']) < 1e-5, m['calibrated']
+    # Its rms is the gyro's own white noise (the drawn truth's sigma per sample): the rms of
+    # 9,000 samples is within 2 % of sigma at 3 sigma, the residual calibration adds little.
+    sigma = np.asarray(paper.report['truth']['noise_sigma_rad_s']) * 180.0 / math.pi
+    assert np.all(np.abs(np.asarray(m['calibrated']['rms']) / sigma - 1.0) <= 0.1)
+    # Noise removal at least halves it on every axis, under the realistic model errors.
+    assert np.all(np.asarray(m['denoised']['rms'])
+                  <= 0.5 * np.asarray(m['calibrated']['rms'])), m['denoised']
 
 
-def test_least_squares_errors_within_limits_and_three_sigma(paper):
-    lsq = paper.report['calibration_errors']['lsq']
-    for e in lsq['scale_factor_error']['error']:
-        assert abs(e) <= 50e-6
-    for e in lsq['bias_rad_s']['error']:
-        assert abs(e) <= 0.1 * DEG_H
-    for row in lsq['misalignment_rad']['error']:
-        for e in row:
-            assert abs(e) <= 20 * ARCSEC
-    ratios = (lsq['scale_factor_error']['error_over_sigma'] + lsq['bias_rad_s']['error_over_sigma']
-              + [r for row in lsq['misalignment_rad']['error_over_sigma'] for r in row])
-    assert all(r <= 3.0 for r in ratios), ratios
+@pytest.mark.parametrize('method', ['lsq', 'paper'])
+def test_every_parameter_within_three_sigma_of_the_drawn_truth(paper, method):
+    errs = paper.report['calibration_errors'][method]
+    z = np.concatenate([np.asarray(errs[k]['error_over_sigma'], dtype=float).reshape(-1)
+                        for k in KEYS])
+    assert z.size == 12 and np.all(np.isfinite(z)), z
+    assert np.all(z <= 3.0), z
 
 
-def test_paper_method_reported_beside_least_squares(paper):
-    cal = paper.report['calibration']
-    assert cal['paper']['method'] == 'paper' and cal['lsq']['method'] == 'lsq'
-    errs = paper.report['calibration_errors']['paper']
-    assert all(e is not None for e in errs['scale_factor_error']['error'])
-    # The paper's method finds the same errors, less precisely: within 200 ppm here.
-    assert all(abs(e) < 200e-6 for e in errs['scale_factor_error']['error'])
+def test_self_diagnosis_turns_about_the_worst_channel_and_ends_ok(paper):
     diag = paper.report['diagnostics']
     assert diag['worst_channel'] == 2 and diag['levels'] == [0, 0, 0]
