@@ -17,6 +17,8 @@ quaternions (x, y, z, w), body in ECI; times integer ns.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from aist_selfdiag.common.quaternion import check_quaternion
@@ -38,6 +40,8 @@ class BodyRateSource:
         self.nominal_axes = np.asarray(nominal_axes, dtype=float)
         self.detector = detector
         self.reference = AttitudeRate(st_cov, window_s)
+        self._window_ns = int(round(window_s * 1e9))
+        self._recent: deque[tuple[int, list[float]]] = deque()  # valid fixes, last window
         self.matrix = self.nominal_axes.copy()  # G in use
         self.bias = np.zeros(3)                 # b in use, rad/s
         self._g_inv = np.linalg.inv(self.matrix)
@@ -57,7 +61,12 @@ class BodyRateSource:
         found = self.detector.add_star_tracker(t_ns, q)
         qn, _ = check_quaternion(q)
         if qn is not None:
-            self.reference.add(int(t_ns), qn)
+            if self.excluded:
+                self.reference.add(int(t_ns), qn)
+            else:  # the reference rate is needed only once a channel is replaced
+                self._recent.append((int(t_ns), qn))
+                while len(self._recent) > 2 and self._recent[1][0] <= t_ns - self._window_ns:
+                    self._recent.popleft()
         self._withdraw(found)
         return found
 
@@ -76,4 +85,8 @@ class BodyRateSource:
     def _withdraw(self, faults: list[Fault]) -> None:
         for f in faults:
             if f.channel is not None and f.channel not in self.excluded:
+                if not self.excluded:
+                    for t, q in self._recent:
+                        self.reference.add(t, q)
+                    self._recent.clear()
                 self.excluded[f.channel] = f
