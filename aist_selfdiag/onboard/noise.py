@@ -10,21 +10,12 @@ import math
 
 import numpy as np
 
-from aist_selfdiag.common.orbit import CircularOrbit, body_from_eci, gravity_gradient_torque
-
-RAD_TO_DEG = 180.0 / math.pi
-
-# Tuned defaults of RateKalmanFilter. In steady state (per axis, J the axis inertia,
-# r = meas_var dt the noise density of the gyro, rad^2/s) the filter's bandwidth is
-# w0 = (torque_psd / (J^2 r))^(1/4) and its rate error 1-sigma sqrt(sqrt(2) r w0): with
-# ARW 0.003 deg/sqrt(h) (r = 7.6e-13 rad^2/s) and J ~ 400 kg m^2, 1e-15 gives w0 ~ 0.01 rad/s
-# and 5.7e-6 deg/s. That holds only while tau_d really is near-constant: gravity gradient
-# must be supplied as external_torque (its variation during 1 deg/s turns, ~4e-6 N m/s,
-# is far beyond what this density lets tau_d follow); without it use ~1e-11 (rate error
-# then ~2.5e-5 deg/s in turns).
-DEFAULT_TORQUE_PSD = 1.0e-15  # N^2 m^2 / s, random-walk spectral density of tau_d
-DEFAULT_RATE_PSD = 1.0e-18  # rad^2 / s^3, unmodelled white angular acceleration on omega
-DEFAULT_TORQUE0_SIGMA = 1.0e-3  # N m, prior 1-sigma of tau_d at (re)initialisation
+from aist_selfdiag.common.orbit import (
+    CircularOrbit,
+    body_from_eci,
+    gravity_gradient_torque,
+    skew,
+)
 
 
 class RecursiveMoments:
@@ -151,143 +142,405 @@ class RecursiveMoments:
         return np.sqrt(self.welford_variance)
 
 
-Vec = tuple[float, float, float]
-
-
-def _mat_vec(m: tuple[float, ...], v: Vec) -> Vec:
-    """m v for a row-major 3x3 m given as 9 floats."""
-    x, y, z = v
-    return (
-        m[0] * x + m[1] * y + m[2] * z,
-        m[3] * x + m[4] * y + m[5] * z,
-        m[6] * x + m[7] * y + m[8] * z,
+def _sym_columns(v: np.ndarray) -> np.ndarray:
+    """(3, 6) matrix whose column m is E_m v, E_m the symmetric basis xx, yy, zz, xy, xz, yz
+    (E_xy = e_x e_y^T + e_y e_x^T): dJ v = _sym_columns(v) @ (dJ_xx, ..., dJ_yz)."""
+    x, y, z = v.tolist()
+    return np.array(
+        [[x, 0.0, 0.0, y, z, 0.0], [0.0, y, 0.0, x, 0.0, z], [0.0, 0.0, z, 0.0, x, y]]
     )
 
 
-def _rate_derivative(
-    j: tuple[float, ...], ji: tuple[float, ...], w: Vec, h: Vec, drive: Vec
-) -> Vec:
-    """w' = J^-1 (drive - w x (J w + h)), rad/s^2; drive = tau_d - tau_w + M_ext, N m."""
-    lx, ly, lz = _mat_vec(j, w)
-    lx, ly, lz = lx + h[0], ly + h[1], lz + h[2]
-    wx, wy, wz = w
-    return _mat_vec(
-        ji,
-        (
-            drive[0] - (wy * lz - wz * ly),
-            drive[1] - (wz * lx - wx * lz),
-            drive[2] - (wx * ly - wy * lx),
-        ),
-    )
+def harmonic_number(n: int) -> float:
+    """H_n = sum_(k=1..n) 1/k (the sum up to n = 1000, its asymptotic series beyond)."""
+    if n <= 1000:
+        return math.fsum(1.0 / k for k in range(1, n + 1))
+    return math.log(n) + 0.5772156649015329 + 1.0 / (2 * n) - 1.0 / (12 * n * n)
+
+
+def paper_variance_factor(n: int) -> float:
+    """E[Dbar_n] / s^2 = (n + 1/2 - H_n) / n for white noise of variance s^2 (n >= 2): the
+    factor by which formula (11)'s Dbar_n falls short (RecursiveMoments)."""
+    return (n + 0.5 - harmonic_number(n)) / n
+
+
+# Layout of RateKalmanFilter.x: rate, unmodelled torque, inertia error, wheel-torque scale
+# error, other wheel-torque error (friction), wheel-momentum error.
+W, D, DJ, DS, FW, MU = (slice(0, 3), slice(3, 6), slice(6, 12), slice(12, 15),
+                        slice(15, 18), slice(18, 21))
+N_STATE = 21
+_STEPPING = np.r_[3:6, 15:18]  # d and f: the states with process noise
 
 
 class RateKalmanFilter:
-    """Kalman filter removing gyro noise from the calibrated body rate.
+    """Kalman filter removing gyro noise from the calibrated body rate. It estimates what
+    the flight software cannot know, and its prior and process noise come from the stated
+    uncertainties of the on-board model, never from the truth.
 
-    State x = [w (3) rad/s, tau_d (3) N m]: the body rate and an unknown disturbance torque
-    modelled as a random walk. Process model, Euler's equations with the known inertia J,
-    wheel torque tau_w (applied to the wheels, body frame), wheel momentum h_w (body frame)
-    and an optional modelled external torque M_ext (e.g. gravity gradient computed from the
-    star-tracker attitude and the orbit; zero if not given):
-        J w' = -w x (J w + h_w) - tau_w + M_ext + tau_d,   h_w' = tau_w,   tau_d' = white.
-    Each sample is propagated by Heun's method (RK2); the covariance by the transition
-    matrix Phi = I + F dt of the model linearised at mid-interval, F = [[A, J^-1], [0, 0]],
-    A = J^-1 ([(J w + h_w) x] - [w x] J).
+    Body frame throughout; rates rad/s, torques N m, momenta N m s, inertia kg m^2, time s.
+    The flight software knows the nominal inertia J, the commanded wheel torque tau (on
+    the wheels; the body feels minus the applied torque), the reported wheel momentum and
+    a modelled external torque M (gravity gradient from nominal J and the estimated
+    attitude). The truth differs from that model by
+      dJ   the inertia error (6 entries xx, yy, zz, xy, xz, yz, kg m^2), constant;
+      ds   the wheel-torque scale error (3,) per body axis, constant;
+      f    the rest of the wheel-torque error (3,) N m, friction: Coulomb (a step of 2 f_c
+           when a wheel's speed changes sign) and viscous (changing with the momentum);
+      mu   the wheel-momentum error (3,) N m s: true momentum h = h_int + mu, h_int the
+           filter's integral of the command from the first report; mu' = diag(tau) ds + f;
+           each report measures h_int + mu with 1-sigma ``momentum_sigma``;
+      d    the torques the model lacks (residual magnetic, solar pressure, drag, gravity-
+           gradient model error), N m, a random walk.
+    To first order in these, with the applied wheel torque tau_a = tau + diag(tau) ds + f,
+        J w' = -w x (J w + h_int + mu) - tau_a + M + d + G_J dJ,
+        G_J = -(Gamma(w') + [w x] Gamma(w)),   Gamma(v) dJ = dJ v,
+    from (J + dJ) w' = -w x ((J + dJ) w + h) - tau_a + M + d. dJ and ds are states, so a
+    step of the command (a step of u of size dJ J^-1 dtau + dS dtau) and the gyroscopic
+    ramp while accelerating (-[w x] Gamma(w) dJ) are predicted once learned, not chased.
 
-    Measurement: the calibrated gyro sample z is the MEAN rate over (t - dt, t],
-        z = (1/dt) int w dt + v,  v ~ N(0, diag(meas_var)),
-    predicted to second order in dt, with Jacobian on the state at t H = [I - A dt/2,
-    -J^-1 dt/2] (first order; the process noise inside one interval is neglected in the
-    correlation of z with the end state). The output is the filtered estimate of that same
-    mean rate, H x+ to first order, and its 1-sigma sqrt(diag(H P+ H^T)).
+    State ``x`` (21,) = [w (3) at the end of the last sample interval, d (3), dJ (6),
+    ds (3), f (3), mu (3)]; d and f are constant over a sample interval and step between.
 
-    Noise densities, scalars or (3,) per axis: torque_psd (N^2 m^2 / s) drives tau_d,
-    rate_psd (rad^2 / s^3) is white unmodelled angular acceleration on w. The defaults
-    assume the gravity gradient is given as external_torque (see DEFAULT_TORQUE_PSD), and
-    like the whole filter they rely on J and the wheel torque being known accurately: a
-    torque error of 1e-4 N m is seen as a disturbance this density follows only slowly.
+    Stated uncertainties (constructor) give the prior P0 and the process noise Q_d, Q_f:
+      - dJ: each moment 1-sigma ``inertia_rel_sigma`` x J_ii, each product
+        ``inertia_product_sigma``; ds: ``wheel_scale_sigma`` (priors; no process noise).
+      - d: a Gauss-Markov process of 1-sigma ``disturbance_sigma``, correlated over
+        ``disturbance_time_s`` in time and over ``disturbance_angle_rad`` of rotation
+        (solar pressure, drag and a residual dipole in the geomagnetic field depend on the
+        attitude: a turn of about a radian changes them by their whole size). Prior
+        sigma_d^2; over spans short against both its increments are a random walk's,
+        Q_d = 2 sigma_d^2 (dt / T_d + |w| dt / phi_d) I per sample.
+      - f: prior ``friction_sigma`` (Coulomb level); Q_f,ii = (2 friction_sigma)^2 when
+        the estimated momentum h_i changes sign, + (``viscous_sigma`` x dh_i)^2 per sample
+        (viscous friction: 1-sigma N m per N m s of momentum change).
+      - mu: prior ``momentum_sigma`` (the first report's error).
+    Q = F G diag(Q_d, Q_f) G^T F^T, G the columns of d and f (they step at the start of
+    the interval they then drive).
+
+    Propagation: w by Heun's method (RK2), P- = F P F^T + Q with ``F`` the Jacobian at
+    mid-interval: dw/dw = I + A dt, A = J^-1 ([L x] - [w x] J), L = J w + h;
+    dw/d(d, dJ, ds, f, mu) = B dt, B = J^-1 [I, G_J, -diag(tau), -I, -[w x]];
+    dmu/d(ds, f) = [diag(tau), I] dt.
+
+    Measurements:
+      - gyro: z is the MEAN rate over the interval, z = (1/dt) int w dt + v,
+        v ~ N(0, ``R``), predicted to second order by the Heun stages; Jacobian on the
+        state at the interval end ``H`` = [I - A dt / 2, -B dt / 2, ..., mu part]. The
+        output is the posterior of that mean rate, its prediction + H (x+ - x-), with
+        1-sigma sqrt(diag(H P+ H^T)).
+      - wheel momentum: a momentum input that its extrapolation h + tau dt does not
+        explain is a new report, z_h = h_int + mu + v_h, v_h ~ N(0, momentum_sigma^2 I),
+        applied before the interval's propagation (``update_momentum``). It sees ds and f
+        apart from the inertia and the external torques.
+
+    Measurement noise: ``R`` starts from the datasheet (``meas_var``) and follows formula
+    (11) on the posterior residual e = z - (output): for a consistent filter
+    E[e e^T] = R - H P+ H^T, so R_hat = Dbar_n(e) / ((n + 1/2 - H_n) / n) + mean(H P+ H^T)
+    (diagonals; the factor undoes formula (11)'s own shortfall, see RecursiveMoments). The
+    innovation would serve too (E[y y^T] - H P- H^T = R), but after a command step or a
+    restart H P- H^T and y^2 are large and noisy while e stays of the order of R.
+
+    Attributes (filterpy names): x, P (21, 21), Q, F, H (3, 21), R (3, 3) rad^2/s^2, the
+    gyro's last innovation y (3,) rad/s, its covariance S (3, 3), gain K (21, 3); ``rate``
+    and ``rate_sigma`` (3,) rad/s, the last output.
+
+    Example, a spacecraft at rest, gyro at 10 Hz with 2.76e-6 rad/s (1.58e-4 deg/s) noise:
+
+    >>> import numpy as np
+    >>> kf = RateKalmanFilter(np.diag([420.0, 470.0, 330.0]), np.full(3, 2.76e-6**2))
+    >>> rng = np.random.default_rng(0)
+    >>> for _ in range(600):
+    ...     rate, sigma = kf.step(2.76e-6 * rng.standard_normal(3), 0.1, np.zeros(3),
+    ...                           np.full(3, 1.0))
+    >>> bool(np.all(sigma < 0.5 * 2.76e-6))
+    True
     """
 
     def __init__(
         self,
         inertia: np.ndarray,
         meas_var: np.ndarray,
-        torque_psd: float | np.ndarray = DEFAULT_TORQUE_PSD,
-        rate_psd: float | np.ndarray = DEFAULT_RATE_PSD,
-        torque0_sigma: float = DEFAULT_TORQUE0_SIGMA,
+        inertia_rel_sigma: float = 0.02,
+        inertia_product_sigma: float = 3.0,
+        wheel_scale_sigma: float = 0.02,
+        friction_sigma: float = 1.0e-3,
+        friction_band_nms: float = 5.0e-3,
+        viscous_sigma: float = 1.0e-3,
+        momentum_sigma: float = 3.5e-4,
+        disturbance_sigma: float = 1.0e-4,
+        disturbance_time_s: float = 600.0,
+        disturbance_angle_rad: float = 1.0,
+        adapt_noise: bool = True,
+        noise_min_samples: int = 100,
+        noise_every: int = 10,
     ) -> None:
+        """inertia (3, 3) kg m^2: the nominal (design) tensor, body frame. meas_var (3,)
+        rad^2/s^2: the datasheet variance of one gyro sample (ARW^2 x sample rate). Then
+        the stated uncertainties (class doc): relative 1-sigma of each moment of inertia,
+        1-sigma of each product of inertia (kg m^2), relative 1-sigma of each wheel's
+        torque scale, 1-sigma of the Coulomb friction (N m) and of the viscous friction's
+        change per momentum change (N m per N m s), 1-sigma of one momentum report
+        (N m s), 1-sigma of the unmodelled torque (N m) with its correlation time (s) and
+        angle (rad). adapt_noise: R follows formula (11) once noise_min_samples residuals
+        are in, every noise_every samples."""
         self.inertia = np.asarray(inertia, dtype=float).reshape(3, 3)
         self.inertia_inv = np.linalg.inv(self.inertia)
-        self._j = tuple(self.inertia.ravel().tolist())
-        self._ji = tuple(self.inertia_inv.ravel().tolist())
-        self.torque_psd = np.broadcast_to(np.asarray(torque_psd, dtype=float), (3,)).copy()
-        self.rate_psd = np.broadcast_to(np.asarray(rate_psd, dtype=float), (3,)).copy()
-        self.torque0_sigma = float(torque0_sigma)
-        self._eye3 = np.eye(3)
-        self._dt = -1.0
-        self.set_measurement_variance(meas_var)
+        sig = np.zeros(N_STATE)
+        sig[D] = disturbance_sigma
+        sig[DJ] = np.concatenate((abs(inertia_rel_sigma) * np.abs(np.diagonal(self.inertia)),
+                                  np.full(3, abs(inertia_product_sigma))))
+        sig[DS] = abs(wheel_scale_sigma)
+        sig[FW] = abs(friction_sigma)
+        sig[MU] = abs(momentum_sigma)
+        self.prior_sigma = sig  # (21,) 1-sigma of x at (re)start; the rate's comes from R
+        self.friction_sigma = abs(float(friction_sigma))
+        self.friction_band_nms = float(friction_band_nms)
+        if self.friction_band_nms <= 0.0:
+            raise ValueError("friction band must be positive")
+        self.viscous_sigma = abs(float(viscous_sigma))
+        self.momentum_sigma = abs(float(momentum_sigma))
+        self.disturbance_sigma = abs(float(disturbance_sigma))
+        self.disturbance_time_s = float(disturbance_time_s)
+        self.disturbance_angle_rad = float(disturbance_angle_rad)
+        if self.disturbance_time_s <= 0.0 or self.disturbance_angle_rad <= 0.0:
+            raise ValueError("disturbance correlation time and angle must be positive")
+        self.adapt_noise = bool(adapt_noise)
+        self.noise_min_samples = max(2, int(noise_min_samples))
+        self.noise_every = max(1, int(noise_every))
+        self.datasheet_var = self._checked_var(meas_var)
+        self.R = np.diag(self.datasheet_var)
         self.reset()
 
-    def set_measurement_variance(self, var: np.ndarray) -> None:
-        """Measurement noise variance per axis (3,), rad^2/s^2, e.g. formula (11)'s Dbar."""
+    @staticmethod
+    def _checked_var(var: np.ndarray) -> np.ndarray:
         v = np.broadcast_to(np.asarray(var, dtype=float), (3,)).copy()
         if np.any(v <= 0.0) or not np.all(np.isfinite(v)):
             raise ValueError("measurement variance must be positive and finite")
-        self.meas_var = v
-        self._r = np.diag(v)
+        return v
 
-    def reset(self, omega0: np.ndarray | None = None, torque0: np.ndarray | None = None) -> None:
-        """Restart from omega0 (3,) rad/s (1-sigma sqrt(meas_var)), or, if None, from the
-        next sample; tau_d starts at torque0 (3,) N m (default 0) with 1-sigma
-        torque0_sigma."""
-        self.x = np.zeros(6)
-        self.p = np.zeros((6, 6))
-        self.p[3:, 3:] = self._eye3 * self.torque0_sigma**2
-        if torque0 is not None:
-            self.x[3:] = np.asarray(torque0, dtype=float).reshape(3)
-        self.initialised = omega0 is not None
-        if omega0 is not None:
-            self.x[:3] = np.asarray(omega0, dtype=float).reshape(3)
-            self.p[:3, :3] = self._r
-
-    def restart_rate(self) -> None:
-        """Re-initialise the rate from the next sample (e.g. after a new calibration is
-        applied to the input), keeping the disturbance-torque estimate and its covariance."""
-        self.p[:3, :] = 0.0
-        self.p[:, :3] = 0.0
+    def reset(self) -> None:
+        """Forget everything but R: x = 0 with P the prior of the stated uncertainties; the
+        next sample initialises the rate (1-sigma sqrt(R)) and the momentum integral;
+        formula (11) restarts."""
+        self.x = np.zeros(N_STATE)
+        self.P = np.diag(self.prior_sigma**2)
+        self.Q = np.zeros((N_STATE, N_STATE))
+        self.F = np.eye(N_STATE)
+        self.H = np.zeros((3, N_STATE))
+        self.y = np.zeros(3)
+        self.S = self.R.copy()
+        self.K = np.zeros((N_STATE, 3))
+        self.rate = np.zeros(3)
+        self.rate_sigma = np.sqrt(np.diagonal(self.R)).copy()
         self.initialised = False
+        self.h_int: np.ndarray | None = None  # N m s, the command's integral (class doc)
+        self._h_next: np.ndarray | None = None  # the momentum input's extrapolation
+        self._h_shape = np.zeros(3)
+        self._h_last = np.zeros(3)
+        self._inputs: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
+        self.restart_noise()
+
+    def restart_rate(self, torque: bool = False) -> None:
+        """Re-initialise the rate from the next sample (e.g. after a new calibration is
+        applied to the input), keeping what is known of the torques and the wheels; with
+        torque=True d, dJ, ds and f restart from their prior too. R and formula (11)'s
+        moments are kept (restart_noise restarts the latter)."""
+        keep = np.ones(N_STATE, dtype=bool)
+        keep[W] = False
+        if torque:
+            keep[D] = keep[DJ] = keep[DS] = keep[FW] = False
+            self.x[~keep & (np.arange(N_STATE) >= 3)] = 0.0
+        p = np.diag(self.prior_sigma**2)
+        p[np.ix_(keep, keep)] = self.P[np.ix_(keep, keep)]
+        self.P = p
+        self.initialised = False
+
+    def restart_noise(self) -> None:
+        """Restart formula (11) on the residuals (R keeps its value until it next adapts)."""
+        self.residual_moments = RecursiveMoments()
+        self._hph_sum = np.zeros(3)
 
     @property
     def omega(self) -> np.ndarray:
-        """Estimated body rate at the last sample's time (3,), rad/s."""
-        return self.x[:3].copy()
+        """Estimated body rate at the end of the last sample interval (3,), rad/s."""
+        return self.x[W].copy()
 
     @property
     def disturbance_torque(self) -> np.ndarray:
-        """Estimated disturbance torque tau_d (3,), N m."""
-        return self.x[3:].copy()
+        """Estimated unmodelled external torque d (3,), N m."""
+        return self.x[D].copy()
 
     @property
-    def covariance(self) -> np.ndarray:
-        """State covariance (6, 6), rad^2/s^2, rad N m / s, N^2 m^2."""
-        return self.p.copy()
+    def inertia_error(self) -> np.ndarray:
+        """Estimated dJ = J_true - J (3, 3), kg m^2."""
+        xx, yy, zz, xy, xz, yz = self.x[DJ].tolist()
+        return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
 
-    def _set_dt(self, dt: float) -> None:
-        """Blocks of Phi, H and the discrete process noise that depend on dt (s) only."""
-        ji = self.inertia_inv
-        qt = np.diag(self.torque_psd)
-        self._phi = np.eye(6)
-        self._phi[:3, 3:] = ji * dt
-        self._h = np.zeros((3, 6))
-        self._h[:, 3:] = -0.5 * dt * ji
-        q = np.empty((6, 6))
-        q[:3, :3] = np.diag(self.rate_psd) * dt + ji @ qt @ ji.T * (dt**3 / 3.0)
-        q[:3, 3:] = ji @ qt * (dt**2 / 2.0)
-        q[3:, :3] = q[:3, 3:].T
-        q[3:, 3:] = qt * dt
-        self._q = q
-        self._ji_dt = ji * dt
-        self._dt = dt
+    @property
+    def wheel_scale_error(self) -> np.ndarray:
+        """Estimated wheel-torque scale error ds (3,): applied = (1 + ds) x command + f."""
+        return self.x[DS].copy()
+
+    @property
+    def wheel_friction(self) -> np.ndarray:
+        """Estimated wheel-torque error besides the scale, f (3,), N m (on the wheels)."""
+        return self.x[FW].copy()
+
+    @property
+    def noise_variance(self) -> np.ndarray:
+        """Gyro noise variance per sample (3,), rad^2/s^2: formula (11) on the residuals,
+        corrected (class doc); the datasheet's until noise_min_samples residuals are in."""
+        n = self.residual_moments.n
+        if n < self.noise_min_samples:
+            return self.datasheet_var.copy()
+        return self.residual_moments.variance / paper_variance_factor(n) + self._hph_sum / n
+
+    def set_measurement_variance(self, var: np.ndarray) -> None:
+        """Set R = diag(var), var (3,) rad^2/s^2 (with adapt_noise it adapts again)."""
+        self.R = np.diag(self._checked_var(var))
+
+    def _acceleration(self, w: np.ndarray, h: np.ndarray, drive: np.ndarray) -> np.ndarray:
+        """w' = J^-1 (drive - w x (J w + h)), rad/s^2; drive = the body's torque but the
+        gyroscopic one, N m."""
+        wx, wy, wz = w.tolist()
+        lx, ly, lz = (self.inertia @ w + h).tolist()
+        gyro = np.array((wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx))
+        return self.inertia_inv @ (drive - gyro)
+
+    def update_momentum(self, h_report: np.ndarray) -> None:
+        """Correct with a wheel-momentum report (3,), N m s, taken now (the start of the
+        next interval): z_h = h_int + mu + v_h. h_int then takes the estimate of mu, so mu
+        stays small (the same state, re-referenced)."""
+        hm = np.zeros((3, N_STATE))
+        hm[:, MU] = np.eye(3)  # H_h
+        y = np.asarray(h_report, dtype=float) - self.h_int - self.x[MU]  # y_h = z_h - H_h x
+        ph = self.P[:, MU]
+        s = self.P[MU, MU] + np.eye(3) * self.momentum_sigma**2  # S_h
+        k = ph @ np.linalg.inv(s)  # K_h
+        self.x = self.x + k @ y
+        ikh = np.eye(N_STATE) - k @ hm
+        p = ikh @ self.P @ ikh.T + (k * self.momentum_sigma**2) @ k.T  # Joseph form
+        self.P = 0.5 * (p + p.T)
+        self.h_int = self.h_int + self.x[MU]
+        self.x[MU] = 0.0
+
+    def predict(
+        self,
+        dt: float,
+        wheel_torque: np.ndarray,
+        wheel_momentum: np.ndarray,
+        external_torque: np.ndarray | None = None,
+    ) -> None:
+        """Propagate x and P over the next sample interval (t - dt, t], after using the
+        momentum input if it is a new report.
+
+        dt s; wheel_torque: commanded torque on the wheels over the interval (3,), N m;
+        wheel_momentum: the last wheel-momentum report, extrapolated with the command to
+        the interval start t - dt (3,), N m s; external_torque: modelled external torque
+        over the interval (3,), N m, or None (zero). Body frame. Before the first sample
+        the inputs are only kept.
+        """
+        tau = np.asarray(wheel_torque, dtype=float).reshape(3)
+        h_in = np.asarray(wheel_momentum, dtype=float).reshape(3)
+        m = np.zeros(3) if external_torque is None else np.asarray(external_torque, float)
+        dt = float(dt)
+        self._inputs = (tau, h_in, m, dt)
+        if self.h_int is None:
+            self.h_int = h_in.copy()
+            self._h_last = h_in.copy()
+            self._h_shape = np.clip(h_in / self.friction_band_nms, -1.0, 1.0)
+        elif self._h_next is not None and np.any(np.abs(h_in - self._h_next) > 1e-9):
+            self.update_momentum(h_in)
+        self._h_next = h_in + dt * tau
+        if not self.initialised:
+            self.h_int = self.h_int + dt * tau
+            return
+        ji, x = self.inertia_inv, self.x
+        # Process noise of d and f, added before the interval they drive.
+        w0 = x[W]
+        h0 = self.h_int + x[MU]  # estimated true momentum at the interval start
+        spread = dt / self.disturbance_time_s + float(np.linalg.norm(w0)) * dt \
+            / self.disturbance_angle_rad
+        q_d = 2.0 * self.disturbance_sigma**2 * spread  # Q_d = 2 s_d^2 (dt/T_d + |w| dt/phi_d)
+        shape = np.clip(h0 / self.friction_band_nms, -1.0, 1.0)  # Coulomb reversal shape
+        q_f = 2.0 * self.friction_sigma**2 * np.abs(shape - self._h_shape) \
+            + (self.viscous_sigma * (h0 - self._h_last)) ** 2  # Q_f (class doc)
+        self._h_shape = shape
+        self._h_last = h0
+        q_diag = np.concatenate((np.full(3, q_d), q_f))
+        idx = _STEPPING
+        self.P[idx, idx] += q_diag
+        # Mean: tau_a = tau + diag(tau) ds + f; w by Heun, with h = h0 + tau_a s.
+        tau_a = tau * (1.0 + x[DS]) + x[FW]
+        k0 = self._acceleration(w0, h0 + 0.5 * dt * tau_a, x[D] - tau_a + m)
+        w_m = w0 + 0.5 * dt * k0
+        g_j = -(_sym_columns(k0) + skew(w_m) @ _sym_columns(w_m))  # G_J
+        drive = x[D] + g_j @ x[DJ] - tau_a + m
+        k1 = self._acceleration(w0, h0, drive)
+        k2 = self._acceleration(w0 + dt * k1, h0 + dt * tau_a, drive)
+        w1 = w0 + 0.5 * dt * (k1 + k2)  # rate at t
+        self._z_pred = w0 + dt * (k1 / 3.0 + k2 / 6.0)  # mean rate over the interval
+        w_mid = 0.5 * (w0 + w1)
+        a_mat = ji @ (skew(self.inertia @ w_mid + h0 + 0.5 * dt * tau_a)
+                      - skew(w_mid) @ self.inertia)  # A at mid-interval
+        b = np.hstack((ji, ji @ g_j, -ji * tau, -ji, -ji @ skew(w_mid)))  # B (3, 18)
+        f = self.F
+        f[W, W] = np.eye(3) + a_mat * dt
+        f[W, 3:] = b * dt
+        f[MU, DS] = np.diag(tau) * dt
+        f[MU, FW] = np.eye(3) * dt
+        hm = self.H
+        hm[:, W] = np.eye(3) - 0.5 * dt * a_mat  # H = [I - A dt / 2, -B dt / 2]
+        hm[:, 3:] = -0.5 * dt * b
+        fg = f[:, idx]
+        self.Q = (fg * q_diag) @ fg.T  # Q = F G Q_df G^T F^T (already in P above)
+        x[W] = w1  # x- = f(x)
+        x[MU] = x[MU] + dt * (tau * x[DS] + x[FW])
+        self.h_int = self.h_int + dt * tau
+        self.P = f @ self.P @ f.T  # P- = F (P + G Q_df G^T) F^T = F P F^T + Q
+
+    def update(self, z: np.ndarray) -> None:
+        """Correct with the gyro mean rate z (3,) rad/s over the interval just predicted;
+        the first sample after a (re)start initialises the rate instead."""
+        z = np.asarray(z, dtype=float).reshape(3)
+        if not self.initialised:
+            self._initialise(z)
+            return
+        hm, r = self.H, self.R
+        self.y = z - self._z_pred  # y = z - h(x-)
+        ph = self.P @ hm.T
+        self.S = hm @ ph + r  # S = H P- H^T + R
+        self.K = ph @ np.linalg.inv(self.S)  # K = P- H^T S^-1
+        self.x = self.x + self.K @ self.y  # x+ = x- + K y
+        ikh = np.eye(N_STATE) - self.K @ hm
+        p = ikh @ self.P @ ikh.T + self.K @ r @ self.K.T  # P+ = (I-KH) P- (I-KH)^T + K R K^T
+        self.P = 0.5 * (p + p.T)
+        self.rate = self._z_pred + hm @ (self.K @ self.y)  # mean rate, first order in x+ - x-
+        hph = np.einsum("ij,jk,ik->i", hm, self.P, hm)  # diag(H P+ H^T)
+        self.rate_sigma = np.sqrt(hph)
+        self._learn_noise(z - self.rate, hph)
+
+    def _initialise(self, z: np.ndarray) -> None:
+        """Rate from the first sample, 1-sigma sqrt(R), uncorrelated with the rest."""
+        if self._inputs is None:
+            raise ValueError("predict() must give the inputs of the first sample")
+        self.x[W] = z
+        self.P[W, :] = 0.0
+        self.P[:, W] = 0.0
+        self.P[W, W] = self.R
+        self.rate = z.copy()
+        self.rate_sigma = np.sqrt(np.diagonal(self.R)).copy()
+        self.initialised = True
+
+    def _learn_noise(self, residual: np.ndarray, hph: np.ndarray) -> None:
+        """Formula (11) on the posterior residual; R from it every noise_every samples."""
+        self.residual_moments.update(residual)
+        self._hph_sum += hph
+        n = self.residual_moments.n
+        if self.adapt_noise and n >= self.noise_min_samples and n % self.noise_every == 0:
+            var = self.noise_variance
+            if np.all(var > 0.0) and np.all(np.isfinite(var)):
+                self.R = np.diag(var)
 
     def step(
         self,
@@ -297,68 +550,19 @@ class RateKalmanFilter:
         wheel_momentum: np.ndarray,
         external_torque: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Filter one sample; return (mean rate over (t - dt, t] (3,) rad/s, its 1-sigma (3,)).
+        """Filter one sample: predict(dt, wheel_torque, wheel_momentum, external_torque),
+        then update(z); return (filtered mean rate over (t - dt, t] (3,) rad/s, its 1-sigma
+        (3,) rad/s).
 
-        z: calibrated gyro mean rate over (t - dt, t], rad/s, body frame. wheel_torque:
-        torque applied to the wheels over the interval (the body feels minus it), N m.
-        wheel_momentum: wheel momentum at the START of the interval, t - dt, N m s.
-        external_torque: modelled external torque over the interval, N m (None: zero).
-        All vectors (3,), body frame.
+        z: calibrated gyro mean rate over (t - dt, t], rad/s, body frame; dt s;
+        wheel_torque: commanded torque on the wheels over the interval, N m;
+        wheel_momentum: the last momentum report extrapolated with the command to the
+        interval start t - dt, N m s; external_torque: modelled external torque over the
+        interval, N m (None: zero).
         """
-        z = np.asarray(z, dtype=float)
-        if not self.initialised:
-            self.x[:3] = z
-            self.p[:3, :3] = self._r
-            self.initialised = True
-            return z.copy(), np.sqrt(self.meas_var)
-        if dt != self._dt:
-            self._set_dt(dt)
-        j, ji = self._j, self._ji
-        tx, ty, tz = np.asarray(wheel_torque, dtype=float).tolist()
-        hx, hy, hz = np.asarray(wheel_momentum, dtype=float).tolist()
-        xs = self.x.tolist()
-        dx, dy, dz = xs[3] - tx, xs[4] - ty, xs[5] - tz
-        if external_torque is not None:
-            ex, ey, ez = np.asarray(external_torque, dtype=float).tolist()
-            dx, dy, dz = dx + ex, dy + ey, dz + ez
-        drive = (dx, dy, dz)
-        # Heun's method on w; h is linear in time over the interval.
-        w0 = (xs[0], xs[1], xs[2])
-        h1 = (hx + dt * tx, hy + dt * ty, hz + dt * tz)
-        k1 = _rate_derivative(j, ji, w0, (hx, hy, hz), drive)
-        we = (w0[0] + dt * k1[0], w0[1] + dt * k1[1], w0[2] + dt * k1[2])
-        k2 = _rate_derivative(j, ji, we, h1, drive)
-        hd, c1, c2 = 0.5 * dt, dt / 3.0, dt / 6.0
-        w1 = [w0[i] + hd * (k1[i] + k2[i]) for i in range(3)]
-        z_pred = [w0[i] + c1 * k1[i] + c2 * k2[i] for i in range(3)]  # mean w, interval
-        # A dt at mid-interval: A = J^-1 ([L x] - [w x] J), L = J w + h.
-        wx, wy, wz = (0.5 * (w0[i] + w1[i]) for i in range(3))
-        lx, ly, lz = _mat_vec(j, (wx, wy, wz))
-        lx, ly, lz = lx + h1[0] - hd * tx, ly + h1[1] - hd * ty, lz + h1[2] - hd * tz
-        j0, j1, j2, j3, j4, j5, j6, j7, j8 = j
-        m = np.array(
-            [
-                [wz * j3 - wy * j6, -lz + wz * j4 - wy * j7, ly + wz * j5 - wy * j8],
-                [lz - wz * j0 + wx * j6, -wz * j1 + wx * j7, -lx - wz * j2 + wx * j8],
-                [-ly + wy * j0 - wx * j3, lx + wy * j1 - wx * j4, wy * j2 - wx * j5],
-            ]
-        )
-        adt = self._ji_dt @ m
-        phi, hm = self._phi, self._h
-        phi[:3, :3] = self._eye3 + adt
-        hm[:, :3] = self._eye3 - 0.5 * adt
-        pn = phi @ self.p @ phi.T + self._q
-        ph = pn @ hm.T  # P H^T (6, 3)
-        c = hm @ ph  # H P H^T (3, 3)
-        s_inv = np.linalg.inv(c + self._r)
-        nu = z - z_pred
-        self.x[:3] = w1
-        self.x += ph @ (s_inv @ nu)
-        pn -= ph @ s_inv @ ph.T
-        self.p = 0.5 * (pn + pn.T)
-        # Posterior mean rate and the diagonal of H P+ H^T = C S^-1 R.
-        w_gain = c @ s_inv
-        return z_pred + w_gain @ nu, np.sqrt(np.diagonal(w_gain) * self.meas_var)
+        self.predict(dt, wheel_torque, wheel_momentum, external_torque)
+        self.update(z)
+        return self.rate.copy(), self.rate_sigma.copy()
 
 
 def gravity_gradient_model(
