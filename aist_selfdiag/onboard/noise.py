@@ -335,8 +335,6 @@ class RateKalmanFilter:
         self.initialised = False
         self.h_int: np.ndarray | None = None  # N m s, the command's integral (class doc)
         self._h_next: np.ndarray | None = None  # the momentum input's extrapolation
-        self._h_shape = np.zeros(3)
-        self._h_last = np.zeros(3)
         self._inputs: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
         self.restart_noise()
 
@@ -447,8 +445,6 @@ class RateKalmanFilter:
         self._inputs = (tau, h_in, m, dt)
         if self.h_int is None:
             self.h_int = h_in.copy()
-            self._h_last = h_in.copy()
-            self._h_shape = np.clip(h_in / self.friction_band_nms, -1.0, 1.0)
         elif self._h_next is not None and np.any(np.abs(h_in - self._h_next) > 1e-9):
             self.update_momentum(h_in)
         self._h_next = h_in + dt * tau
@@ -459,19 +455,18 @@ class RateKalmanFilter:
         # Process noise of d and f, added before the interval they drive.
         w0 = x[W]
         h0 = self.h_int + x[MU]  # estimated true momentum at the interval start
+        tau_a = tau * (1.0 + x[DS]) + x[FW]  # applied wheel torque
         spread = dt / self.disturbance_time_s + float(np.linalg.norm(w0)) * dt \
             / self.disturbance_angle_rad
         q_d = 2.0 * self.disturbance_sigma**2 * spread  # Q_d = 2 s_d^2 (dt/T_d + |w| dt/phi_d)
-        shape = np.clip(h0 / self.friction_band_nms, -1.0, 1.0)  # Coulomb reversal shape
-        q_f = 2.0 * self.friction_sigma**2 * np.abs(shape - self._h_shape) \
-            + (self.viscous_sigma * (h0 - self._h_last)) ** 2  # Q_f (class doc)
-        self._h_shape = shape
-        self._h_last = h0
+        dh = dt * tau_a  # the wheels' motion over the interval
+        band = self.friction_band_nms
+        reversal = np.abs(np.clip((h0 + dh) / band, -1.0, 1.0) - np.clip(h0 / band, -1.0, 1.0))
+        q_f = 2.0 * self.friction_sigma**2 * reversal + (self.viscous_sigma * dh) ** 2  # Q_f
         q_diag = np.concatenate((np.full(3, q_d), q_f))
         idx = _STEPPING
         self.P[idx, idx] += q_diag
-        # Mean: tau_a = tau + diag(tau) ds + f; w by Heun, with h = h0 + tau_a s.
-        tau_a = tau * (1.0 + x[DS]) + x[FW]
+        # Mean: w by Heun, with h = h0 + tau_a s.
         k0 = self._acceleration(w0, h0 + 0.5 * dt * tau_a, x[D] - tau_a + m)
         w_m = w0 + 0.5 * dt * k0
         g_j = -(_sym_columns(k0) + skew(w_m) @ _sym_columns(w_m))  # G_J
