@@ -357,9 +357,13 @@ def test_restart_rate_keeps_the_torque_estimates():
     np.testing.assert_allclose(sigma, SIGMA)  # with the measurement's 1-sigma
     np.testing.assert_array_equal(kf.x[3:18], torques[:15])  # d, dJ, ds, f kept
     np.testing.assert_array_equal(kf.P[3:18, 3:18], p_torques[:15, :15])
-    kf.restart_rate(torque=True)
-    np.testing.assert_array_equal(kf.x[3:18], 0.0)
-    np.testing.assert_array_equal(kf.P[3:18, 3:18], np.diag(kf.prior_sigma[3:18] ** 2))
+    torques = kf.x[3:].copy()
+    kf.restart_rate(torque=True)  # estimates kept, their covariance back to the prior
+    np.testing.assert_array_equal(kf.x[3:], torques)
+    prior = np.diag(np.r_[[1e-4] * 3, 0.02 * np.diagonal(J), [3.0] * 3, [0.02] * 3,
+                          [1e-3] * 3] ** 2)  # the default statement's
+    np.testing.assert_allclose(kf.P[3:18, 3:18], prior, rtol=1e-12)
+    np.testing.assert_array_equal(kf.P[18:, 18:], p_torques[15:, 15:])  # momentum error kept
     with pytest.raises(ValueError):
         kf.set_measurement_variance([1.0, 0.0, 1.0])
 

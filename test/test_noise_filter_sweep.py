@@ -239,7 +239,7 @@ def test_never_worse_than_the_gyro_and_sigma_honest(case):
 @pytest.mark.parametrize("case", CASES + ARW_CASES, ids=lambda c: c.name)
 def test_at_most_half_the_gyro_noise_over_slew_and_holds(case):
     """The paper scenario needs the denoised rms at most half the calibrated rms on every
-    axis over a window holding a 120 deg, 1 deg/s slew and holds (measured 0.13-0.20)."""
+    axis over a window holding a 120 deg, 1 deg/s slew and holds (measured 0.14-0.22)."""
     out = evaluate(case)
     assert np.all(out["output"] <= 0.5 * out["input"]), out["output"] / out["input"]
 

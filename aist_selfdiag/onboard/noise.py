@@ -1,7 +1,9 @@
 """Gyro noise estimation and removal: the paper's recursive moments (formula 11) and a
-Kalman filter on the body rate driven by Euler's equations.
+Kalman filter on the body rate driven by Euler's equations, which estimates what the
+flight software does not know (unmodelled torque, inertia and wheel errors) and takes its
+measurement noise from formula (11) on its residuals.
 
-Rates are rad/s in the body frame, torques N m, momenta N m s, time s.
+Rates are rad/s in the body frame, torques N m, momenta N m s, inertia kg m^2, time s.
 """
 
 from __future__ import annotations
@@ -170,79 +172,90 @@ W, D, DJ, DS, FW, MU = (slice(0, 3), slice(3, 6), slice(6, 12), slice(12, 15),
                         slice(15, 18), slice(18, 21))
 N_STATE = 21
 _STEPPING = np.r_[3:6, 15:18]  # d and f: the states with process noise
+NEW_REPORT_NMS = 1e-9  # a momentum input this far from its extrapolation is a new report
 
 
 class RateKalmanFilter:
     """Kalman filter removing gyro noise from the calibrated body rate. It estimates what
-    the flight software cannot know, and its prior and process noise come from the stated
-    uncertainties of the on-board model, never from the truth.
+    the flight software cannot know, with its prior and process noise derived from the
+    stated uncertainties of the on-board model, never from the truth.
 
     Body frame throughout; rates rad/s, torques N m, momenta N m s, inertia kg m^2, time s.
     The flight software knows the nominal inertia J, the commanded wheel torque tau (on
-    the wheels; the body feels minus the applied torque), the reported wheel momentum and
-    a modelled external torque M (gravity gradient from nominal J and the estimated
-    attitude). The truth differs from that model by
-      dJ   the inertia error (6 entries xx, yy, zz, xy, xz, yz, kg m^2), constant;
-      ds   the wheel-torque scale error (3,) per body axis, constant;
-      f    the rest of the wheel-torque error (3,) N m, friction: Coulomb (a step of 2 f_c
-           when a wheel's speed changes sign) and viscous (changing with the momentum);
-      mu   the wheel-momentum error (3,) N m s: true momentum h = h_int + mu, h_int the
-           filter's integral of the command from the first report; mu' = diag(tau) ds + f;
-           each report measures h_int + mu with 1-sigma ``momentum_sigma``;
-      d    the torques the model lacks (residual magnetic, solar pressure, drag, gravity-
-           gradient model error), N m, a random walk.
-    To first order in these, with the applied wheel torque tau_a = tau + diag(tau) ds + f,
-        J w' = -w x (J w + h_int + mu) - tau_a + M + d + G_J dJ,
+    the wheels; the body feels minus the applied torque), the wheel-momentum reports and a
+    modelled external torque M (gravity gradient from nominal J and the estimated
+    attitude). What it does not know, the state ``x`` (21,) holds:
+      w    (3) rad/s, the body rate at the end of the last sample interval;
+      d    (3) N m, the torques the model lacks (residual magnetic, solar pressure, drag,
+           gravity-gradient model error);
+      dJ   (6) kg m^2, the inertia error J_true - J, entries xx, yy, zz, xy, xz, yz;
+      ds   (3), the wheel-torque scale error per body axis;
+      f    (3) N m, the rest of the wheel-torque error: friction, Coulomb (reversing with
+           a wheel's spin) and viscous (growing with it);
+      mu   (3) N m s, the momentum error: the true momentum is h = h_int + mu, h_int the
+           filter's integral of the command from the first report.
+    With the applied wheel torque tau_a = tau + diag(tau) ds + f, to first order in dJ,
+        J w' = -w x (J w + h) - tau_a + M + d + G_J dJ,   mu' = diag(tau) ds + f,
         G_J = -(Gamma(w') + [w x] Gamma(w)),   Gamma(v) dJ = dJ v,
-    from (J + dJ) w' = -w x ((J + dJ) w + h) - tau_a + M + d. dJ and ds are states, so a
-    step of the command (a step of u of size dJ J^-1 dtau + dS dtau) and the gyroscopic
-    ramp while accelerating (-[w x] Gamma(w) dJ) are predicted once learned, not chased.
+    from (J + dJ) w' = -w x ((J + dJ) w + h) - tau_a + M + d.
 
-    State ``x`` (21,) = [w (3) at the end of the last sample interval, d (3), dJ (6),
-    ds (3), f (3), mu (3)]; d and f are constant over a sample interval and step between.
+    Why dJ and ds are states: an inertia or scale error turns each change of the command
+    into a step of the unknown torque, (dS - dJ J^-1) dtau, and the gyroscopic term into a
+    ramp while accelerating (-[w x] Gamma(w) dJ, ~1e-4 N m/s at 1 deg/s and 0.02 deg/s^2
+    with a 2-sigma error). These share one fixed error; a random-walk torque given that
+    much process noise at each change (sigma_rel x |change of J^-1 tau|) lags the ramps
+    and reported a sigma 1.6-1.8x too small on such a tensor. As constant states, learned
+    in the first slew, they are predicted instead.
 
-    Stated uncertainties (constructor) give the prior P0 and the process noise Q_d, Q_f:
+    Stated uncertainties (constructor) give the prior P0 and the process noise:
       - dJ: each moment 1-sigma ``inertia_rel_sigma`` x J_ii, each product
-        ``inertia_product_sigma``; ds: ``wheel_scale_sigma`` (priors; no process noise).
+        ``inertia_product_sigma``; ds: ``wheel_scale_sigma``; constants, no process noise.
       - d: a Gauss-Markov process of 1-sigma ``disturbance_sigma``, correlated over
         ``disturbance_time_s`` in time and over ``disturbance_angle_rad`` of rotation
         (solar pressure, drag and a residual dipole in the geomagnetic field depend on the
         attitude: a turn of about a radian changes them by their whole size). Prior
-        sigma_d^2; over spans short against both its increments are a random walk's,
-        Q_d = 2 sigma_d^2 (dt / T_d + |w| dt / phi_d) I per sample.
-      - f: prior ``friction_sigma`` (Coulomb level); Q_f,ii = (2 friction_sigma)^2 when
-        the estimated momentum h_i changes sign, + (``viscous_sigma`` x dh_i)^2 per sample
-        (viscous friction: 1-sigma N m per N m s of momentum change).
+        sigma_d^2; over spans short against both its increments are a random walk's:
+            Q_d = 2 sigma_d^2 (dt / T_d + |w| dt / phi_d) per sample and axis.
+      - f: prior ``friction_sigma`` (the Coulomb level f_c). Coulomb friction reverses as
+        a wheel's momentum crosses the band +-``friction_band_nms``, following
+        s(h) = clip(h / band, -1, 1); over a sample the wheels move by dh = tau_a dt, so
+            Q_f = 2 f_c^2 |s(h + dh) - s(h)| + (``viscous_sigma`` dh)^2 per axis,
+        which totals (2 f_c)^2, a full reversal, however slowly the band is crossed (a
+        variance linear in |ds|: the change is coherent); viscous_sigma is the 1-sigma
+        friction change per N m s of momentum.
       - mu: prior ``momentum_sigma`` (the first report's error).
-    Q = F G diag(Q_d, Q_f) G^T F^T, G the columns of d and f (they step at the start of
-    the interval they then drive).
+    d and f are constant over a sample interval and step at its start:
+    P- = F (P + G Q_df G^T) F^T = F P F^T + ``Q``, G the columns of d and f.
 
-    Propagation: w by Heun's method (RK2), P- = F P F^T + Q with ``F`` the Jacobian at
-    mid-interval: dw/dw = I + A dt, A = J^-1 ([L x] - [w x] J), L = J w + h;
+    Propagation: w by Heun's method (RK2); ``F`` the Jacobian at mid-interval,
+    dw/dw = I + A dt, A = J^-1 ([L x] - [w x] J), L = J w + h;
     dw/d(d, dJ, ds, f, mu) = B dt, B = J^-1 [I, G_J, -diag(tau), -I, -[w x]];
     dmu/d(ds, f) = [diag(tau), I] dt.
 
     Measurements:
       - gyro: z is the MEAN rate over the interval, z = (1/dt) int w dt + v,
         v ~ N(0, ``R``), predicted to second order by the Heun stages; Jacobian on the
-        state at the interval end ``H`` = [I - A dt / 2, -B dt / 2, ..., mu part]. The
-        output is the posterior of that mean rate, its prediction + H (x+ - x-), with
-        1-sigma sqrt(diag(H P+ H^T)).
-      - wheel momentum: a momentum input that its extrapolation h + tau dt does not
-        explain is a new report, z_h = h_int + mu + v_h, v_h ~ N(0, momentum_sigma^2 I),
-        applied before the interval's propagation (``update_momentum``). It sees ds and f
-        apart from the inertia and the external torques.
+        state at the interval end ``H`` = [I - A dt / 2, -B dt / 2]. The output is the
+        posterior of that mean rate, its prediction + H (x+ - x-), with 1-sigma
+        sqrt(diag(H P+ H^T)).
+      - wheel momentum: a momentum input its extrapolation h + tau dt does not explain is
+        a new report, z_h = h_int + mu + v_h, v_h ~ N(0, momentum_sigma^2 I), used before
+        the interval is propagated (``update_momentum``). It sees ds and f apart from the
+        inertia and the external torques.
 
     Measurement noise: ``R`` starts from the datasheet (``meas_var``) and follows formula
-    (11) on the posterior residual e = z - (output): for a consistent filter
-    E[e e^T] = R - H P+ H^T, so R_hat = Dbar_n(e) / ((n + 1/2 - H_n) / n) + mean(H P+ H^T)
-    (diagonals; the factor undoes formula (11)'s own shortfall, see RecursiveMoments). The
-    innovation would serve too (E[y y^T] - H P- H^T = R), but after a command step or a
-    restart H P- H^T and y^2 are large and noisy while e stays of the order of R.
+    (11) on the posterior residual e = z - (output). For a consistent filter
+    E[e e^T] = R - H P+ H^T, so
+        R_hat = Dbar_n(e) / ((n + 1/2 - H_n) / n) + mean(H P+ H^T)
+    (diagonals; the factor undoes formula (11)'s own shortfall, see RecursiveMoments).
+    The innovation would serve as well in expectation (E[y y^T] - H P- H^T = R), but after
+    a command step or a restart H P- H^T and y^2 are large and noisy while e stays of the
+    order of R. Either is unbiased only as far as P is right; with the default statement
+    H P+ H^T is 2-4 % of R, so an error of P matters little.
 
     Attributes (filterpy names): x, P (21, 21), Q, F, H (3, 21), R (3, 3) rad^2/s^2, the
     gyro's last innovation y (3,) rad/s, its covariance S (3, 3), gain K (21, 3); ``rate``
-    and ``rate_sigma`` (3,) rad/s, the last output.
+    and ``rate_sigma`` (3,) rad/s, the last output; ``h_int`` (3,) N m s.
 
     Example, a spacecraft at rest, gyro at 10 Hz with 2.76e-6 rad/s (1.58e-4 deg/s) noise:
 
@@ -299,6 +312,8 @@ class RateKalmanFilter:
             raise ValueError("friction band must be positive")
         self.viscous_sigma = abs(float(viscous_sigma))
         self.momentum_sigma = abs(float(momentum_sigma))
+        if self.momentum_sigma == 0.0:
+            raise ValueError("momentum_sigma must be positive (a report is never exact)")
         self.disturbance_sigma = abs(float(disturbance_sigma))
         self.disturbance_time_s = float(disturbance_time_s)
         self.disturbance_angle_rad = float(disturbance_angle_rad)
@@ -340,14 +355,15 @@ class RateKalmanFilter:
 
     def restart_rate(self, torque: bool = False) -> None:
         """Re-initialise the rate from the next sample (e.g. after a new calibration is
-        applied to the input), keeping what is known of the torques and the wheels; with
-        torque=True d, dJ, ds and f restart from their prior too. R and formula (11)'s
-        moments are kept (restart_noise restarts the latter)."""
+        applied to the input), keeping what is known of the torques and the wheels. With
+        torque=True, d, dJ, ds and f keep their estimates but take back their prior
+        covariance: learned on the old input (e.g. an uncalibrated gyro's scale error
+        looks like an inertia error), they may be off by more than their P says, by less
+        than the prior. R and formula (11)'s moments are kept (restart_noise)."""
         keep = np.ones(N_STATE, dtype=bool)
         keep[W] = False
         if torque:
             keep[D] = keep[DJ] = keep[DS] = keep[FW] = False
-            self.x[~keep & (np.arange(N_STATE) >= 3)] = 0.0
         p = np.diag(self.prior_sigma**2)
         p[np.ix_(keep, keep)] = self.P[np.ix_(keep, keep)]
         self.P = p
@@ -445,7 +461,7 @@ class RateKalmanFilter:
         self._inputs = (tau, h_in, m, dt)
         if self.h_int is None:
             self.h_int = h_in.copy()
-        elif self._h_next is not None and np.any(np.abs(h_in - self._h_next) > 1e-9):
+        elif self._h_next is not None and np.any(np.abs(h_in - self._h_next) > NEW_REPORT_NMS):
             self.update_momentum(h_in)
         self._h_next = h_in + dt * tau
         if not self.initialised:
