@@ -110,6 +110,21 @@
     # --- noise estimator -----------------------------------------------------------------
     noise.estimate_period_s: 10.0             # /noise/estimate
     noise.gravity_gradient_model: true        # the filter models the gravity gradient
+    # Stated uncertainties of the flight software's model (1-sigma): what the on-board
+    # filter assumes about its own knowledge, NOT the truth (the plant draws its own).
+    noise.inertia_rel_sigma: 0.02            # each moment of spacecraft.inertia, relative
+    noise.inertia_product_sigma_kgm2: 3.0    # each product of inertia, kg m^2
+    noise.wheel_scale_sigma: 0.02            # wheel torque applied/commanded - 1, per wheel
+    noise.wheel_friction_sigma_nm: 1.0e-3    # Coulomb friction level, N m
+    noise.wheel_friction_band_nms: 5.0e-3    # momentum band of friction reversal, N m s
+                                             # (an upper bound)
+    noise.wheel_viscous_sigma_per_s: 1.0e-3  # viscous friction change per N m s, N m/(N m s)
+    noise.momentum_sigma_nms: 3.5e-4         # one momentum report (speed noise, quantum)
+    noise.disturbance_sigma_nm: 1.0e-4       # unmodelled torque (~1e-5 typical, up to 10x)
+    noise.disturbance_time_s: 600.0          # its correlation time, s
+    noise.disturbance_angle_rad: 1.0         # its correlation over rotation, rad
+    noise.variance_min_samples: 100          # formula (11) drives R after this many residuals
+    noise.variance_every: 10                 # ... updating R every this many samples
 
     # --- replay ----------------------------------------------------------------------------
     replay.window_s: 30.0                     # the player stays this far ahead of the

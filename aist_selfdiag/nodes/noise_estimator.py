@@ -1,12 +1,13 @@
 """noise_estimator: the gyro noise estimated (formula (11)) and removed from the body rate.
 
 The calibrated body rate goes through a Kalman filter whose process model is Euler's
-equations with the known inertia, wheel torques and wheel momentum, and the gravity-
-gradient torque modelled from the calibrator's attitude estimate (the orientation of
-/fog/imu_calibrated) and the orbit; its measurement
-variance comes from formula (11) applied to the residual the filter removes. Publishes
-/fog/rate_filtered (the mean rate over each sample interval, like the input) and
-/noise/estimate.
+equations with the design inertia, the wheel command and momentum reports, and the
+gravity-gradient torque modelled from the calibrator's attitude estimate (the orientation
+of /fog/imu_calibrated) and the orbit. It estimates what the model lacks (unmodelled
+torque, inertia and wheel errors) from the stated uncertainties under noise.*, and its
+measurement variance follows formula (11) on its residuals, corrected to be unbiased.
+Publishes /fog/rate_filtered (the mean rate over each sample interval, like the input,
+with its 1-sigma as covariance) and /noise/estimate (that noise estimate).
 
 A sample of (t - dt, t] is filtered only once the wheel command and momentum of the
 control period holding it have arrived, so the result does not depend on arrival order.
@@ -21,11 +22,7 @@ import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import Imu
 
-from aist_selfdiag.onboard.noise import (
-    RateKalmanFilter,
-    RecursiveMoments,
-    gravity_gradient_model,
-)
+from aist_selfdiag.onboard.noise import RateKalmanFilter, gravity_gradient_model
 from aist_selfdiag.onboard.nominal import design_inertia, nominal_fog
 from aist_selfdiag.runtime import wire
 from aist_selfdiag.runtime.config import Timing, num, orbit_params
@@ -33,8 +30,24 @@ from aist_selfdiag.runtime.sim_node import SimNode, run_node
 from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag_msgs.msg import CalibrationResult, SimCommand
 
-MIN_SAMPLES_FOR_VARIANCE = 100
-VARIANCE_EVERY = 10  # samples between updates of the filter's measurement variance
+
+def rate_filter_statement(p: dict) -> dict:
+    """The stated uncertainties of the on-board model (noise.*) as RateKalmanFilter's
+    keyword arguments."""
+    return dict(
+        inertia_rel_sigma=num(p, 'noise.inertia_rel_sigma'),
+        inertia_product_sigma=num(p, 'noise.inertia_product_sigma_kgm2'),
+        wheel_scale_sigma=num(p, 'noise.wheel_scale_sigma'),
+        friction_sigma=num(p, 'noise.wheel_friction_sigma_nm'),
+        friction_band_nms=num(p, 'noise.wheel_friction_band_nms'),
+        viscous_sigma=num(p, 'noise.wheel_viscous_sigma_per_s'),
+        momentum_sigma=num(p, 'noise.momentum_sigma_nms'),
+        disturbance_sigma=num(p, 'noise.disturbance_sigma_nm'),
+        disturbance_time_s=num(p, 'noise.disturbance_time_s'),
+        disturbance_angle_rad=num(p, 'noise.disturbance_angle_rad'),
+        noise_min_samples=int(num(p, 'noise.variance_min_samples')),
+        noise_every=int(num(p, 'noise.variance_every')),
+    )
 
 
 class NoiseEstimatorNode(SimNode):
@@ -50,10 +63,10 @@ class NoiseEstimatorNode(SimNode):
         self.dt = self.timing.dt
         self.datasheet_var = (fog.arw_rad_rt_s ** 2) * fog.rate_hz
         self.inertia = design_inertia(p)
-        self.filter = RateKalmanFilter(self.inertia, self.datasheet_var)
+        self.filter = RateKalmanFilter(self.inertia, self.datasheet_var,
+                                       **rate_filter_statement(p))
         self.orbit = orbit_params(p)
         self.gravity_gradient = bool(p['noise.gravity_gradient_model'])
-        self.moments = RecursiveMoments()
         self.samples: deque = deque()
         self.torque: dict[int, np.ndarray] = {}
         self.momentum: dict[int, np.ndarray] = {}  # reported wheel momentum by stamp
@@ -137,11 +150,6 @@ class NoiseEstimatorNode(SimNode):
             external = gravity_gradient_model(self.inertia, att, self.orbit,
                                               (t - self.timing.step_ns / 2) * 1e-9)
         rate, sigma = self.filter.step(z, self.dt, tau, h, external)
-        self.moments.update(z - rate)
-        if self.moments.n >= MIN_SAMPLES_FOR_VARIANCE and self.moments.n % VARIANCE_EVERY == 0:
-            var = self.moments.variance
-            if np.all(var > 0):
-                self.filter.set_measurement_variance(var)
         m = self.msg
         m.header.stamp = wire.stamp(t)
         m.angular_velocity = wire.vector3(rate)
@@ -162,18 +170,18 @@ class NoiseEstimatorNode(SimNode):
         """The input's calibration changes after t.
 
         The first switch (identity to estimate): the filter ran on rates with the old
-        calibration's errors, which its disturbance-torque state partly absorbed, so both
-        restart (the torque's covariance is kept) and formula (11) starts again. Later
-        refreshes are small: the same reading r = M_old w_old + b_old = M_new w_new + b_new,
-        so the rate estimate is mapped through the change.
+        calibration's errors, which its torque and inertia states partly absorbed, so the
+        rate restarts and those states keep their estimates but take back their prior
+        covariance (the wheel-momentum estimate is kept), and formula (11) starts again.
+        Later refreshes are small: the same reading r = M_old w_old + b_old = M_new w_new +
+        b_new, so the rate estimate is mapped through the change.
         """
         m_old, b_old = self.calibration
         m_new, b_new = new
         if self.first_switch:
             self.first_switch = False
-            self.filter.restart_rate()
-            self.filter.x[3:] = 0.0
-            self.moments = RecursiveMoments()
+            self.filter.restart_rate(torque=True)
+            self.filter.restart_noise()
         else:
             w_old = self.filter.x[:3].copy()
             self.filter.x[:3] = np.linalg.solve(m_new, m_old @ w_old + b_old - b_new)
@@ -189,8 +197,8 @@ class NoiseEstimatorNode(SimNode):
             self.send_status('finished' if seq in self.finish_seqs else 'synced', seq, t)
 
     def publish_estimate(self, t: int) -> None:
-        m = self.moments
-        var = m.variance if m.n else np.full(3, math.nan)
+        m = self.filter.residual_moments
+        var = self.filter.noise_variance if m.n else np.full(3, math.nan)
         self.pub_noise(wire.make(
             'aist_selfdiag_msgs/msg/NoiseEstimate',
             header=wire.Header(stamp=wire.stamp(t), frame_id='body'), samples=int(m.n),

@@ -57,7 +57,8 @@ POSITIVE = (
     'calibrator.fault_history_s', 'controller.calibration_latency_s',
     'plant.environment.table_step_s', 'plant.environment.f107_sfu',
     'plant.disturbances.drag_area_m2', 'plant.disturbances.drag_coefficient',
-    'plant.disturbances.srp_area_m2',
+    'plant.disturbances.srp_area_m2', 'noise.disturbance_time_s', 'noise.disturbance_angle_rad',
+    'noise.wheel_friction_band_nms', 'noise.momentum_sigma_nms',
 )
 NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
                 'plant.wheels.friction_coulomb_nm', 'plant.wheels.friction_viscous_nm_per_nms',
@@ -90,6 +91,8 @@ def validate_params(params: dict[str, Any]) -> None:
     _integer(params, 'sim.seed', 0)
     _integer(params, 'sim.dynamics_substeps', 1)
     _integer(params, 'sim.follower_nice', 0)
+    _integer(params, 'noise.variance_min_samples', 2)
+    _integer(params, 'noise.variance_every', 1)
     if _number(params, 'sim.follower_nice') > 19:
         raise ConfigError('parameter sim.follower_nice must be at most 19 (a nice value)')
     if _number(params, 'sim.follower_batch_ms') > 1000.0:
