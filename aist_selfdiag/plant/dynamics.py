@@ -68,7 +68,7 @@ class SpacecraftDynamics:
     ) -> None:
         self.params = params
         self.wheels = wheels
-        self.disturbance = disturbance
+        self.disturbance_fn = disturbance
         self.inertia = np.asarray(params.inertia, dtype=float)
         self.inertia_inv = np.linalg.inv(self.inertia)
         self.wheel_axes = np.asarray(params.wheel_axes, dtype=float).reshape(3, -1)
@@ -133,8 +133,9 @@ class SpacecraftDynamics:
         """
         tau = self.limit_wheel_torque(wheel_torque_cmd, dt)
         self.applied_wheel_torque = tau
-        if self.disturbance is not None:
-            self._held = self._disturbance + self.disturbance(self.t, self.q)
+        self._held = self._disturbance
+        if self.disturbance_fn is not None:
+            self._held = self._disturbance + self.disturbance_fn(self.t, self.q)
         a_tau = self.wheel_axes @ tau
         a_h = self.wheel_axes @ self.h
         ds = dt / self.substeps
