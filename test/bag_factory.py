@@ -21,7 +21,12 @@ from aist_selfdiag.bag.types import typestore
 from aist_selfdiag.common.units import DEG_H, DEG_RT_H
 from aist_selfdiag.plant.fog import FogParams
 from aist_selfdiag.plant.star_tracker import StarTrackerParams
-from aist_selfdiag.plant.synthetic import PlanItem, out_and_back_plan, synthetic_run
+from aist_selfdiag.plant.synthetic import (
+    PlanItem,
+    build_profiles,
+    out_and_back_plan,
+    synthetic_run,
+)
 
 IMU = 'sensor_msgs/msg/Imu'
 QUATERNION = 'geometry_msgs/msg/QuaternionStamped'
@@ -192,6 +197,75 @@ def write_foreign_bag(path: str | Path, seed: int, fog: FogParams, gyro_hz: floa
     write_streams(Path(path), run_streams(run, seed, imu_topic, attitude_topic),
                   var=sample_variance(fog, gyro_hz))
     return run['truth']
+
+
+# --- long high-rate bags ----------------------------------------------------------------
+def high_rate_plan(duration_s: float, hold0_s: float = 100.0) -> list[PlanItem]:
+    """30 deg out and back about X, Y, Z at 1 deg/s (30 s dwells, about 370 s), repeated to
+    fill duration_s after a rest of hold0_s; the last dwell stretched to fill the rest."""
+    one = out_and_back_plan(angle_deg=30.0, rate_deg_s=1.0, accel_deg_s2=0.5, dwell_s=30.0)
+    plan: list[PlanItem] = []
+    t = hold0_s
+    while True:
+        _, _, t_next = build_profiles(plan + one, hold0_s)
+        if t_next > duration_s:
+            break
+        plan += one
+        t = t_next
+    if plan:
+        axis, angle, rate, accel, dwell = plan[-1]
+        plan[-1] = (axis, angle, rate, accel, dwell + max(0.0, duration_s - t))
+    return plan
+
+
+@dataclass
+class HighRateBag:
+    """A written high-rate bag: where, its run (the good data), and what it holds.
+
+    gaps_s: star-tracker silences [t0, t1) in s; nan_gyro / nan_attitude: samples written
+    with a NaN value (the reader skips them); sent: the samples the player should send.
+    """
+
+    path: Path
+    run: dict
+    gaps_s: tuple[tuple[float, float], ...]
+    nan_gyro: int
+    nan_attitude: int
+    gyro_samples: int
+    attitude_samples: int
+
+    @property
+    def sent(self) -> int:
+        return self.gyro_samples + self.attitude_samples
+
+
+def write_high_rate_bag(path: str | Path, seed: int = 21, duration_s: float = 3200.0,
+                        gyro_hz: float = 100.0, st_hz: float = 2.0,
+                        gaps_s: Sequence[tuple[float, float]] = ((800.0, 840.0),
+                                                                 (1700.0, 1740.0),
+                                                                 (2600.0, 2640.0)),
+                        nan_gyro: int = 4, nan_attitude: int = 1,
+                        hold0_s: float = 100.0) -> HighRateBag:
+    """A long bag as another tool would write it (/imu/data, /st/attitude, no phases):
+    a fast gyro and a slow star tracker with gaps longer than replay.window_s, and a few
+    NaN samples in place of good ones (spread over the bag, none inside a gap)."""
+    fog = foreign_fog(gyro_hz)
+    run = make_run(seed, fog, gyro_hz, st_hz, high_rate_plan(duration_s, hold0_s), hold0_s)
+    gyro, att = run_streams(run, seed)
+    in_gap = np.zeros(att.stamps.size, bool)
+    for t0, t1 in gaps_s:
+        in_gap |= (att.stamps >= int(t0 * 1e9)) & (att.stamps < int(t1 * 1e9))
+    att.drop(in_gap)
+    rng = np.random.default_rng([seed, 13])
+    for k, i in enumerate(sorted(rng.choice(np.arange(10, gyro.stamps.size - 10), nan_gyro,
+                                            replace=False).tolist())):
+        gyro.values[i, k % 3] = math.nan
+    for i in rng.choice(np.arange(10, att.stamps.size - 10), nan_attitude,
+                        replace=False).tolist():
+        att.values[i, 3] = math.nan
+    write_streams(Path(path), [gyro, att], var=sample_variance(fog, gyro_hz))
+    return HighRateBag(Path(path), run, tuple(gaps_s), nan_gyro, nan_attitude,
+                       gyro.stamps.size - nan_gyro, att.stamps.size - nan_attitude)
 
 
 # --- cases ---------------------------------------------------------------------------------

@@ -115,7 +115,9 @@ class CalibratorNode(SimNode):
                                 st.sigma_about_rad, st.boresight_body)
         self.guard = EstimatorGuard({'lsq': lsq, 'paper': paper},
                                     num(p, 'calibrator.fault_history_s'))
-        self.sigma_datasheet = fog.arw_rad_rt_s * math.sqrt(fog.rate_hz)
+        # Per-sample white noise at the rate of the samples in hand (a replayed bag's own).
+        rate_hz = 1.0 / self.dt if self.replay else fog.rate_hz
+        self.sigma_datasheet = fog.arw_rad_rt_s * math.sqrt(rate_hz)
         self.monitor = ChannelMonitor(fog.nominal_axes, self.sigma_datasheet, thresholds(p))
         self.faults = FaultDetector(fog.nominal_axes, self.sigma_datasheet, self.dt,
                                     fault_thresholds(p))
@@ -158,6 +160,8 @@ class CalibratorNode(SimNode):
             self.create_subscription(SimStatus, graph.STATUS_TOPIC, self.on_status,
                                      graph.CONTROL_QOS)
             self._tick_done = -1
+            self.player_held = -1  # messages sent when the player's window stopped it
+            self.answered_held = -1
             self.create_timer(0.1, self._report_waiting,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.subscribe('/fog/imu', Imu, self.on_imu)
@@ -241,9 +245,14 @@ class CalibratorNode(SimNode):
         self.process()
 
     def on_status(self, msg: SimStatus) -> None:
-        if msg.node == 'player' and msg.state == 'done':
+        if msg.node != 'player':
+            return
+        if msg.state == 'done':
             self.input_total = int(msg.steps)
             self.fire_checkpoints()
+        elif msg.state == 'held':
+            self.player_held = max(self.player_held, int(msg.steps))
+            self._answer_held()
 
     def on_command(self, cmd: SimCommand) -> None:
         if cmd.command in ('apply_calibration', 'sync', 'finish'):
@@ -273,12 +282,25 @@ class CalibratorNode(SimNode):
         self._drain_ready()
         if self.checkpoints:
             self.fire_checkpoints()
+        if self.replay and self.player_held > self.answered_held:
+            self._answer_held()
+
+    def _answer_held(self) -> None:
+        """Replay: the player's window has stopped it (it said 'held' with the count it
+        sent). Once all of those have arrived and been handled as far as they can be, say
+        so with the exact progress: the player goes on from there, or, if a sample waits
+        for one beyond the window (a gap longer than it), sends one more window."""
+        if self.received >= self.player_held > self.answered_held:
+            self.answered_held = self.player_held
+            self.reported = self.received
+            self.send_status('waiting', 0, self.done_gyro_ns, self.received)
 
     def _report_waiting(self) -> None:
-        """Replay: blocked on a sample still to come (a gap in one stream longer than the
-        player's window), say that everything sent has arrived, so that it sends more."""
+        """Replay, a fallback to _answer_held: no progress over a tick while samples wait
+        and more have arrived since the last report; say that everything received is
+        held, so that the player sends more."""
         if (self.done_gyro_ns == self._tick_done and self.received != self.reported
-                and (self.gyro or self.star)):
+                and (self.gyro or self.star or self.segments)):
             self.reported = self.received
             self.send_status('waiting', 0, self.done_gyro_ns, self.received)
         self._tick_done = self.done_gyro_ns

@@ -3,10 +3,18 @@
 Publishes the bag's raw messages unchanged, in stamp order, on /fog/imu and
 /star_tracker/attitude (and /maneuver/phase when the bag has it), with /clock driven from
 the stamps. It runs as fast as the calibrator consumes: it stays at most
-replay.window_s of bag time ahead of the calibrator's reported progress (or sends on when
-the calibrator says it holds everything sent and still waits), so nothing queues up or
-is dropped. When every message is out it says so on /sim/status, with the
-number of messages sent.
+replay.window_s of bag time ahead of the calibrator's reported progress, so nothing
+queues up or is dropped.
+
+A gap in one stream longer than the window (a star-tracker outage) would stop both: the
+calibrator holds the other stream's samples until a later sample of the gapped one
+arrives, and that sample lies beyond the window. So when the window stops the player it
+says 'held' on /sim/status with the number of messages sent; once the calibrator has
+all of them it answers 'waiting' with that number and its exact progress. If the next
+message still lies beyond the window, the calibrator cannot go on without it, and the
+player grants itself one more window from the last stamp sent. A long gap costs one
+such exchange per window of bag time, not one per message. When every message is out
+it says 'done', with the number of messages sent.
 """
 
 from __future__ import annotations
@@ -44,7 +52,8 @@ class PlayerNode(SimNode):
         self.clock_ns = int(round(num(p, 'sim.clock_period_s') * 1e9))
         self.next_clock = None
         self.progress_ns = -1
-        self.consumer_has = 0  # messages the calibrator says it holds while it waits
+        self.grant_ns = -1  # the window also counts from here (the calibrator waits)
+        self.held_at = -1  # messages sent when the window last stopped the player
         self.running = False
         self.done_sent = False
         self.pub = {
@@ -75,8 +84,10 @@ class PlayerNode(SimNode):
     def on_status(self, msg: SimStatus) -> None:
         if msg.node == 'calibrator':
             self.progress_ns = max(self.progress_ns, int(round(msg.sim_time * 1e9)))
-            if msg.state == 'waiting':
-                self.consumer_has = max(self.consumer_has, int(msg.steps))
+            if msg.state == 'waiting' and int(msg.steps) >= self.next and not self._allowed():
+                # It holds everything sent and, even so, the next message lies beyond the
+                # window: it waits for a sample past a gap. One more window.
+                self.grant_ns = max(self.grant_ns, self.last_t)
 
     def on_command(self, cmd: SimCommand) -> None:
         if cmd.command == 'run_until':
@@ -91,14 +102,17 @@ class PlayerNode(SimNode):
             self.finish()
 
     def _allowed(self) -> bool:
+        """Whether the next message lies within the window ahead of the calibrator's
+        progress (or of the last grant, see the module doc)."""
         if self.head is None:
             return True
-        t0 = self.t0
-        t = self.head[1]
-        # Within the window ahead of the calibrator; or it has all that was sent and
-        # still waits (a gap in one stream longer than the window).
-        return (t - max(self.progress_ns, t0) <= self.window_ns
-                or self.consumer_has >= self.next)
+        return self.head[1] - max(self.progress_ns, self.grant_ns, self.t0) <= self.window_ns
+
+    def _held(self) -> None:
+        """The window stops the player: say so once, with the count sent."""
+        if self.held_at != self.next:
+            self.held_at = self.next
+            self.send_status('held', 0, self.last_t, self.next)
 
     def work(self) -> None:
         if not self.running or self.done_sent:
@@ -109,6 +123,7 @@ class PlayerNode(SimNode):
                 self.finish()
                 return
             if not self._allowed():
+                self._held()
                 return
             ev = self.head
             self.head = next(self.events, None)
