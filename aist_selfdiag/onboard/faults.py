@@ -7,7 +7,8 @@ it decided and the earliest time the fault can have begun (its onset bound):
   stuck_s; onset = the first of the unchanged samples. Latency: stuck_s.
 - noise: the robust sigma (1.4826 MAD of second differences / sqrt 6, as ChannelMonitor)
   of the last noise_window_s of samples at least noise_ratio x the datasheet sigma,
-  checked every noise_check_samples; onset = the window's start. Latency: at most the
+  checked every noise_check_s of samples (a cost per simulated second that does not grow
+  with the gyro rate); onset = the window's start. Latency: at most the
   window (plus one check period) for an increase by a factor of 5 or more (the median
   crosses once about 71 % of the window is noisy at x5, 57 % at x10).
 - bias_jump: the channel's mean mismatch against the star tracker, from a straight-line
@@ -56,7 +57,7 @@ class FaultThresholds:
     stuck_tolerance: float = 1e-3          # x datasheet sigma
     noise_window_s: float = 10.0
     noise_ratio: float = 3.0
-    noise_check_samples: int = 5
+    noise_check_s: float = 0.5
     jump_window_s: float = 10.0
     jump_rad_s: float = 20.0 * DEG_H
     jump_rate_allowance: float = 0.01
@@ -105,6 +106,7 @@ class FaultDetector:
         self.dt = float(dt_s)
         self.n_stuck = max(2, int(round(th.stuck_s / self.dt)))
         self.n_noise = max(10, int(round(th.noise_window_s / self.dt)))
+        self.n_check = max(1, int(round(th.noise_check_s / self.dt)))
         self.window_ns = int(round(th.jump_window_s * 1e9))
         self.dropout_ns = int(round(th.st_dropout_s * 1e9))
         self.faults: dict[int, Fault] = {}      # per channel, latched
@@ -181,7 +183,7 @@ class FaultDetector:
                                                  y[1] - 2.0 * w1[1] + w2[1],
                                                  y[2] - 2.0 * w1[2] + w2[2])
             self._dn += 1
-            if self._dn >= self.n_noise and self._dn % self.th.noise_check_samples == 0:
+            if self._dn >= self.n_noise and self._dn % self.n_check == 0:
                 ratio = np.median(np.abs(self._d2), axis=0) * self._noise_scale
                 for i in range(3):
                     if ratio[i] >= self.th.noise_ratio and i not in self.faults:

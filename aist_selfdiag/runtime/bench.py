@@ -15,7 +15,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-RUN_ALL = Path(__file__).resolve().parents[2] / 'scripts' / 'run_all.py'
+ROOT = Path(__file__).resolve().parents[2]
+RUN_ALL = ROOT / 'scripts' / 'run_all.py'
+HIGH_RATE_TOPICS = ('--imu-topic', '/imu/data', '--attitude-topic', '/st/attitude')
 
 
 def run_once(scenario: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -33,6 +35,17 @@ def run_once(scenario: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -
         'messages_per_s': msgs / r['wall_time_s'],
         'processes': r.get('processes', {}),
     }
+
+
+def write_high_rate_bag(path: Path, seed: int) -> Path:
+    """The high-rate replay case: 3,200 s of a 100 Hz gyro and a 2 Hz star tracker with
+    three 40 s star-tracker gaps and five NaN samples, written with rosbags as another
+    tool would (topics HIGH_RATE_TOPICS), by the test suite's bag factory."""
+    sys.path.insert(0, str(ROOT / 'test'))
+    import bag_factory
+
+    bag_factory.write_high_rate_bag(path, seed=seed)
+    return path
 
 
 def replay_once(bag: Path, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -95,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--replay', action='store_true',
                     help='replay the paper scenario\'s bag (recorded first unless --bag)')
     ap.add_argument('--bag', type=Path, default=None, help='with --replay: the bag to replay')
+    ap.add_argument('--high-rate', action='store_true',
+                    help='with --replay: write and replay a 3,200 s bag with a 100 Hz gyro, a '
+                         '2 Hz star tracker, three 40 s star-tracker gaps and NaN samples')
     ap.add_argument('--single-process', action='store_true',
                     help='run the nodes in one process (run_all.py --single-process)')
     args = ap.parse_args(argv)
@@ -104,13 +120,18 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix='aist_bench_') as tmp:
         if args.replay:
             bag = args.bag
-            if bag is None:
+            topics: tuple[str, ...] = ()
+            if args.high_rate:
+                print('writing the high-rate bag for the replay ...', file=sys.stderr)
+                bag = write_high_rate_bag(Path(tmp) / 'high_rate', args.seed)
+                topics = HIGH_RATE_TOPICS
+            elif bag is None:
                 print('recording the paper scenario for the replay ...', file=sys.stderr)
                 run_once('paper', args.seed, Path(tmp) / 'paper_for_replay')
                 bag = Path(tmp) / 'paper_for_replay' / 'bag'
             runs = []
             for i in range(args.runs):
-                runs.append(replay_once(bag, Path(tmp) / f'replay{i}', extra))
+                runs.append(replay_once(bag, Path(tmp) / f'replay{i}', extra + topics))
                 print(f'replay run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
             results['replay'] = summarise(runs)
             print(table(f'replay of {bag}{mode}', results['replay']), flush=True)
