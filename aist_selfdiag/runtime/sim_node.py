@@ -9,6 +9,7 @@ can check that the bag holds all of them.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from typing import Any, Callable
@@ -17,11 +18,14 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 from aist_selfdiag.runtime import graph, wire
 from aist_selfdiag.runtime.config import ConfigError
 from aist_selfdiag.runtime.lean_executor import LeanExecutor
 from aist_selfdiag_msgs.msg import NodeReport, SimCommand, SimStatus
+
+IDLE_WAIT_S = 0.5  # longest wait for a message; also how late a stop signal is seen
 
 
 class SimNode(Node):
@@ -195,26 +199,47 @@ def run_node(factory: Callable[[], SimNode]) -> None:
     run_nodes([factory])
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 def run_nodes(factories: Sequence[Callable[[], SimNode]]) -> None:
     """Entry point of a process with one node, or several composed in one wait set.
 
     Spins until every node has been told to shut down; one-line errors, no traceback.
+    SIGINT and SIGTERM (a terminal's Ctrl-C reaches every process of the run) only set a
+    flag: no exception is raised inside a callback, so the message in hand is finished
+    (the recorder never closes its bag in the middle of a write), the loop ends, every
+    node's on_shutdown runs and the process exits with 128 + the signal's number.
     """
-    rclpy.init(args=sys.argv)
+    stop: list[int] = []
+
+    def on_signal(signum: int, _frame) -> None:
+        stop.append(signum)
+
+    # Before rclpy.init, and without rclpy's own handlers (they would raise
+    # KeyboardInterrupt wherever the signal lands): a signal during start-up also ends
+    # the process cleanly, once the nodes exist.
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, on_signal)
+    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[SimNode] = []
     code = 0
     try:
         for factory in factories:
+            if stop:
+                break
             nodes.append(factory())
         # Bursts and a lower priority only for a follower alone in its process.
         coalesce_s = follower_settings(nodes[0]) if len(nodes) == 1 else 0.0
-        executor = LeanExecutor(nodes, coalesce_s)
-        while rclpy.ok() and not all(n.finished for n in nodes):
+        executor = LeanExecutor(nodes, coalesce_s) if nodes else None
+        while executor and not stop and rclpy.ok() and not all(n.finished for n in nodes):
             busy = any(n.has_work() for n in nodes)
-            executor.spin_once(timeout_sec=0.0 if busy else 0.5)
+            executor.spin_once(timeout_sec=0.0 if busy else IDLE_WAIT_S)
             for n in nodes:
+                if stop:
+                    break
                 n.work()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # only if a handler above was replaced
         code = 130
     except ConfigError as exc:
         print(f'{sys.argv[0]}: {exc}', file=sys.stderr)
@@ -227,4 +252,6 @@ def run_nodes(factories: Sequence[Callable[[], SimNode]]) -> None:
                 n.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+    if stop and code == 0:
+        code = 128 + stop[0]
     sys.exit(code)
