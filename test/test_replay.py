@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import bag_factory
 import numpy as np
 import pytest
-from conftest import run_all
+from conftest import ROOT, RUN_ALL, run_all
+
+from aist_selfdiag.runtime.processes import DomainLease
 
 TOPICS = ('--imu-topic', bag_factory.IMU_TOPIC, '--attitude-topic', bag_factory.ATTITUDE_TOPIC)
 NUMERIC = ('scale_factor_error', 'scale_factor_K', 'bias_rad_s', 'misalignment_rad',
@@ -97,3 +102,67 @@ def test_bag_defects_are_skipped_and_counted(name, tmp_path):
         assert bag['flagged'][reason] == n, reason
     lsq = doc['calibration']['lsq']
     assert all(math.isfinite(x) for x in _flat(lsq['scale_factor_error']))
+
+
+def _listen(domain_env: dict, out: Path) -> subprocess.Popen:
+    """test/status_listener.py on the run's domain, once it has subscribed."""
+    proc = subprocess.Popen([sys.executable, str(ROOT / 'test' / 'status_listener.py'),
+                             str(out)], env=domain_env, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == 'listening'
+    return proc
+
+
+def test_high_rate_bag_with_long_gaps_replays_without_a_stall(tmp_path):
+    """A 100 Hz gyro, a 2 Hz star tracker, 40 s star-tracker gaps (longer than
+    replay.window_s, 30 s) and NaN samples, through the progress display in a log."""
+    gaps = ((200.0, 240.0), (400.0, 440.0))
+    case = bag_factory.write_high_rate_bag(tmp_path / 'high_rate', duration_s=600.0,
+                                           gaps_s=gaps)
+    window_s = 30.0  # replay.window_s in params.yaml
+    # The run gets the listener's domain: leased here, handed over just before the start.
+    lease = DomainLease()
+    statuses = tmp_path / 'status.txt'
+    listener = _listen(lease.env(), statuses)
+    try:
+        lease.release()
+        proc = subprocess.run([sys.executable, str(RUN_ALL), '--replay', str(case.path),
+                               '--out', str(tmp_path / 'out'), '--domain-id',
+                               str(lease.domain_id), *TOPICS], capture_output=True, text=True,
+                              timeout=600, cwd=ROOT)
+    finally:
+        listener.terminate()
+        listener.wait(timeout=10)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / 'out' / 'calibration.json').read_text())
+    bag = doc['bag']
+    # Every sample accounted for: kept, or skipped as NaN; both gaps flagged.
+    assert bag['samples']['gyro'] == case.gyro_samples
+    assert bag['samples']['attitude'] == case.attitude_samples
+    assert bag['skipped']['gyro_nonfinite'] == case.nan_gyro
+    assert bag['skipped']['attitude_nonfinite'] == case.nan_attitude
+    assert bag['flagged']['attitude_gaps'] == len(gaps)
+    assert abs(doc['gyro_hz'] - 100.0) < 0.5 and abs(doc['attitude_hz'] - 2.0) < 0.05
+    # The calibrator's progress does not stand still while the rest of a gap arrives
+    # message by message: at any one progress it reports again only when the player has
+    # sent more, and the player sends a whole window per report. A 40 s gap with a 30 s
+    # window takes at most ceil(gap / window) such reports, plus the one that brought the
+    # progress there and one fallback report.
+    rows = [ln.split() for ln in statuses.read_text().splitlines()]
+    cal = [(r[1], float(r[2]), int(r[3])) for r in rows if r[0] == 'calibrator']
+    at_same = max(sum(1 for _, t, _ in cal if t == t0) for t0 in {t for _, t, _ in cal})
+    assert at_same <= math.ceil((gaps[0][1] - gaps[0][0]) / window_s) + 2, at_same
+    assert cal[-1][0] == 'finished'
+    assert cal[-1][1] == pytest.approx(case.run['duration_s'], abs=0.01)
+    done = [r for r in rows if r[0] == 'player' and r[1] == 'done']
+    assert done and int(done[0][3]) == case.sent
+    # The estimates come out, every one within 3 sigma of the truth.
+    lsq = doc['calibration']['lsq']
+    for key in ('scale_factor_error', 'bias_rad_s', 'misalignment_rad'):
+        err = _flat(lsq[key]) - _flat(case.run['truth'][key])
+        sig = _flat(lsq['sigma'][key])
+        assert np.all(sig > 0) and np.all(np.abs(err) <= 3 * sig), (key, err / sig)
+    # Progress in a log (stderr is a pipe): plain lines, one per tenth reached, no frames.
+    assert '\r' not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert 1 <= len(lines) <= 10 and lines[-1].startswith('run_all.py: 100% ')
+    assert all('phase replay, RTF ' in ln for ln in lines), lines

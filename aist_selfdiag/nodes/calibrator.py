@@ -68,6 +68,7 @@ DEG = math.pi / 180.0
 RAD2DEG = 180.0 / math.pi
 GYRO, SEGMENT, STAR = 0, 1, 2
 NO_ORIENTATION = np.array([-1.0] + [0.0] * 8)
+STALL_TICKS = 10  # replay: 0.1 s ticks without progress before the fallback report
 
 
 def thresholds(p: dict) -> DiagnosisThresholds:
@@ -162,6 +163,7 @@ class CalibratorNode(SimNode):
             self._tick_done = -1
             self.player_held = -1  # messages sent when the player's window stopped it
             self.answered_held = -1
+            self._still_ticks = 0
             self.create_timer(0.1, self._report_waiting,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.subscribe('/fog/imu', Imu, self.on_imu)
@@ -287,23 +289,30 @@ class CalibratorNode(SimNode):
 
     def _answer_held(self) -> None:
         """Replay: the player's window has stopped it (it said 'held' with the count it
-        sent). Once all of those have arrived and been handled as far as they can be, say
-        so with the exact progress: the player goes on from there, or, if a sample waits
-        for one beyond the window (a gap longer than it), sends one more window."""
+        sent). Once that many messages have arrived and been handled as far as they can
+        be, say so with the exact progress: the player goes on from there, or, if its next
+        message still lies beyond the window (a sample here waits for one past a gap longer
+        than the window), sends one more window. One answer per count received: a 'held'
+        overtaken by messages sent after it needs none."""
         if self.received >= self.player_held > self.answered_held:
             self.answered_held = self.player_held
-            self.reported = self.received
-            self.send_status('waiting', 0, self.done_gyro_ns, self.received)
+            if self.received != self.reported:
+                self.reported = self.received
+                self.send_status('waiting', 0, self.done_gyro_ns, self.received)
 
     def _report_waiting(self) -> None:
-        """Replay, a fallback to _answer_held: no progress over a tick while samples wait
-        and more have arrived since the last report; say that everything received is
-        held, so that the player sends more."""
-        if (self.done_gyro_ns == self._tick_done and self.received != self.reported
+        """Replay, a fallback to _answer_held: no progress for STALL_TICKS ticks of this
+        timer while samples wait and more have arrived since the last report; say that
+        everything received is held, so that the player sends more."""
+        if self.done_gyro_ns != self._tick_done:
+            self._tick_done = self.done_gyro_ns
+            self._still_ticks = 0
+            return
+        self._still_ticks += 1
+        if (self._still_ticks >= STALL_TICKS and self.received != self.reported
                 and (self.gyro or self.star or self.segments)):
             self.reported = self.received
             self.send_status('waiting', 0, self.done_gyro_ns, self.received)
-        self._tick_done = self.done_gyro_ns
 
     def _drain_ready(self) -> None:
         while True:

@@ -6,7 +6,6 @@ quotes medians. Nothing here is a test: it prints figures.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import subprocess
@@ -14,6 +13,8 @@ import sys
 import tempfile
 from pathlib import Path
 from typing import Any
+
+from aist_selfdiag.runtime.orchestrator import OneLineParser
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN_ALL = ROOT / 'scripts' / 'run_all.py'
@@ -100,7 +101,7 @@ def table(name: str, s: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='bench.py', description=__doc__)
+    ap = OneLineParser(prog='bench.py', description=__doc__)
     ap.add_argument('--scenarios', default='quick,paper', help='comma-separated')
     ap.add_argument('--runs', type=int, default=3)
     ap.add_argument('--seed', type=int, default=1)

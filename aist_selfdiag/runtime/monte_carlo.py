@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -11,6 +10,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from aist_selfdiag.runtime.orchestrator import OneLineParser
 
 RUN_ALL = Path(__file__).resolve().parents[2] / 'scripts' / 'run_all.py'
 PARAMETERS = (
@@ -84,7 +85,7 @@ def run_seed(scenario: str, seed: int, out: Path, params: str | None) -> dict[st
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog='monte_carlo.py', description=__doc__)
+    ap = OneLineParser(prog='monte_carlo.py', description=__doc__)
     ap.add_argument('--scenario', default='quick')
     ap.add_argument('--seeds', type=int, default=10, help='number of seeds')
     ap.add_argument('--first-seed', type=int, default=1)

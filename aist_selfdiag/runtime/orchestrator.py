@@ -20,7 +20,7 @@ import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from aist_selfdiag.runtime import graph
 from aist_selfdiag.runtime.config import (
@@ -53,8 +53,16 @@ class Interrupted(Exception):
         self.exit_code = 128 + signum
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors (unknown option, bad value, missing argument)
+    are one line on stderr, 'PROG: what', and exit 2; the usage block only with --help."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f'{self.prog}: {" ".join(message.split())}\n')
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog='run_all.py',
         description='Simulate AIST-2D attitude motion as a ROS 2 graph and record it, or '
                     'replay a recorded bag through the calibrator.')
@@ -547,33 +555,61 @@ def replay_table(doc: dict[str, Any], out: Path) -> str:
 
 
 class Progress:
-    """A progress bar over simulated time with phase and real-time factor."""
+    """Progress over simulated time with the phase and the real-time factor.
 
-    def __init__(self, total_s: float, enabled: bool, t0_s: float = 0.0):
+    On a terminal a tqdm bar; otherwise (a log file, a pipe) one plain line each time the
+    run passes another tenth of its simulated time, e.g.
+    'run_all.py: 30% 3600/12000 sim s, phase hold, RTF 117x, 30.8 wall s'.
+    """
+
+    def __init__(self, total_s: float, enabled: bool, t0_s: float = 0.0, stream=None):
         self.t0 = time.monotonic()
         self.offset = t0_s
+        self.total = max(float(total_s), 1e-9)
+        self.stream = sys.stderr if stream is None else stream
         self.bar = None
-        if enabled:
+        self.plain = False
+        self.tenths = 0  # tenths of the total already written (plain lines)
+        if enabled and _is_terminal(self.stream):
             from tqdm import tqdm
 
             self.bar = tqdm(total=round(total_s), unit='sim s', dynamic_ncols=True,
-                            file=sys.stderr, bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} '
+                            file=self.stream, bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} '
                             'sim s [{elapsed}<{remaining}{postfix}]')
+        else:
+            self.plain = enabled
         self.last = 0.0
 
     def update(self, sim_time: float, phase: str) -> None:
         done = sim_time - self.offset
-        if self.bar is None or done <= self.last:
+        if not (self.bar or self.plain) or done <= self.last:
             return
         wall = time.monotonic() - self.t0
-        self.bar.update(done - self.last)
+        rtf = done / max(wall, 1e-9)
+        if self.bar is not None:
+            self.bar.update(done - self.last)
+            self.bar.set_postfix_str(f'{phase}, RTF {rtf:.0f}x', refresh=False)
+        else:
+            tenths = min(10, int(done / self.total * 10 * (1 + 1e-12)))
+            if tenths > self.tenths:
+                self.tenths = tenths
+                self.stream.write(f'run_all.py: {tenths * 10}% {done:.0f}/{self.total:.0f} '
+                                  f'sim s, phase {phase}, RTF {rtf:.0f}x, {wall:.1f} wall s\n')
+                self.stream.flush()
         self.last = done
-        self.bar.set_postfix_str(f'{phase}, RTF {done / max(wall, 1e-9):.0f}x', refresh=False)
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+        self.plain = False
+
+
+def _is_terminal(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):  # no isatty, or closed
+        return False
 
 
 def main(argv: list[str] | None = None) -> int:
