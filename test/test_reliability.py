@@ -15,6 +15,7 @@ from conftest import ROOT, RUN_ALL, run_all
 from rosbags.highlevel import AnyReader
 from test_determinism import bag_messages
 
+from aist_selfdiag.bag.index_check import check_bag
 from aist_selfdiag.bag.types import typestore
 
 
@@ -80,18 +81,35 @@ def bag_end_s(bag: Path) -> tuple[int, float]:
         return n, reader.end_time * 1e-9
 
 
-@pytest.mark.parametrize('sig,code', [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_signal_stops_cleanly_and_keeps_the_bag(sig, code, tmp_path):
+def assert_bag_intact(bag: Path) -> int:
+    """Every MCAP file of the bag passes the indexed reading (each chunk's message index
+    against the chunk, the counts against the statistics) and rosbags reads every message
+    its summary counts; returns that count."""
+    for report in check_bag(bag):
+        assert report.ok, report.line()
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        counted = sum(c.msgcount for c in reader.connections)
+        assert sum(1 for _ in reader.messages()) == counted
+    return counted
+
+
+# SIGINT as a terminal's Ctrl-C sends it, to every process of the run (the recorder gets it
+# while it writes); SIGTERM as `kill` sends it, to the orchestrator alone.
+@pytest.mark.parametrize('sig,code,to_all', [(signal.SIGINT, 130, True),
+                                             (signal.SIGTERM, 143, False)])
+def test_signal_stops_cleanly_and_keeps_the_bag(sig, code, to_all, tmp_path):
     out = tmp_path / 'run'
     proc = start_quick(out)
     kids = wait_running(proc)
-    os.kill(proc.pid, sig)
+    for pid in [proc.pid] + (kids if to_all else []):
+        os.kill(pid, sig)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == code, stderr
     assert 'Traceback' not in stderr
     assert len([ln for ln in stderr.splitlines() if ln.strip()]) == 1
     n, end = bag_end_s(out / 'bag')
     assert n > 0 and 0 < end < 1560.0          # messages up to the signal, not the whole run
+    assert assert_bag_intact(out / 'bag') == n
     report = json.loads((out / 'report.json').read_text())
     assert report['status'] == 'interrupted' and report['exit_code'] == code
     assert sum(report['messages'].values()) == n
@@ -113,7 +131,7 @@ def test_killed_node_is_named_and_the_run_stops(tmp_path):
     assert len(lines) == 1 and 'fog' in lines[0] and 'Traceback' not in stderr
     assert time.monotonic() - t0 < 5.0  # noticed, the others stopped, exit 1: within 5 s
     n, _ = bag_end_s(out / 'bag')
-    assert n > 0
+    assert n > 0 and assert_bag_intact(out / 'bag') == n
     time.sleep(0.5)
     assert not [k for k in kids if alive(k)], 'node processes survived'
 
@@ -141,7 +159,7 @@ def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
     report = json.loads((out / 'report.json').read_text())
     assert report['status'] == 'failed' and report['exit_code'] == 1
     n, end_s = bag_end_s(out / 'bag')
-    assert n > 0 and end_s < 1560.0
+    assert n > 0 and end_s < 1560.0 and assert_bag_intact(out / 'bag') == n
     time.sleep(0.5)
     assert not [k for k in kids if alive(k)], 'node processes survived'
 

@@ -10,10 +10,8 @@ import sys
 import time
 
 from conftest import ROOT, run_all
-from rosbags.highlevel import AnyReader
 from test_determinism import bag_messages
-
-from aist_selfdiag.bag.types import typestore
+from test_reliability import assert_bag_intact, children
 
 
 def test_live_run_in_one_process_gives_the_same_bag(quick_seed7, tmp_path):
@@ -52,11 +50,12 @@ def test_interrupted_single_process_run_keeps_its_bag(tmp_path):
     while time.monotonic() < deadline and not (out / 'bag').exists():
         time.sleep(0.2)
     time.sleep(5.0)
-    os.kill(proc.pid, signal.SIGINT)
+    # As a terminal's Ctrl-C: the orchestrator and the graph's process, while it records.
+    for pid in [proc.pid] + children(proc.pid):
+        os.kill(pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert len(err.strip().splitlines()) == 1 and 'Traceback' not in err
-    with AnyReader([out / 'bag'], default_typestore=typestore()) as reader:
-        assert sum(c.msgcount for c in reader.connections) > 0
+    assert assert_bag_intact(out / 'bag') > 0
     report = json.loads((out / 'report.json').read_text())
     assert report['status'] == 'interrupted'
