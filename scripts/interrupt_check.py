@@ -2,7 +2,8 @@
 """Interrupt runs at random moments and check every bag the way an indexed reader reads it.
 
 Each trial starts `run_all.py --scenario SCENARIO` (its own output directory and, through
-the orchestrator's DomainLease, its own ROS_DOMAIN_ID), waits a random time, and sends
+the orchestrator's DomainLease, its own ROS_DOMAIN_ID), waits until the recorder has
+opened the bag, then a random time (up to --max-delay wall s), and sends
 SIGINT or SIGTERM, either to every process of the run at once, as a terminal's Ctrl-C
 does (the orchestrator and each node, by PID), or to the orchestrator alone, as `kill`
 does. Then it checks: the exit code (130/143, or 0 if the run had finished), one line on
@@ -73,19 +74,24 @@ def trial(i: int, rng: random.Random, scenario: str, max_delay_s: float,
     """One interrupted run; (passed, one line)."""
     sig = rng.choice(list(SIGNALS))
     to_all = rng.random() < 0.75
-    delay = rng.uniform(0.5, max_delay_s)
+    delay = rng.uniform(0.0, max_delay_s)
     out = tmp / f'trial{i:02d}'
     proc = subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
                              scenario, '--seed', str(i + 1), '--out', str(out)], cwd=ROOT,
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
-    t_end = time.monotonic() + delay
     kids: set[int] = set()
+    t_start = time.monotonic() + 120.0  # give up waiting for the recording after this
+    while time.monotonic() < t_start and proc.poll() is None \
+            and not list((out / 'bag').glob('*.mcap')):
+        kids.update(children(proc.pid))
+        time.sleep(0.05)
+    t_end = time.monotonic() + delay
     while time.monotonic() < t_end and proc.poll() is None:
         kids.update(children(proc.pid))
         time.sleep(0.05)
-    what = f'trial {i + 1:2d}: {signal.Signals(sig).name} at {delay:5.1f} s to ' + \
-        ('every process' if to_all else 'the orchestrator')
+    what = f'trial {i + 1:2d}: {signal.Signals(sig).name} {delay:5.1f} s into the recording ' \
+        'to ' + ('every process' if to_all else 'the orchestrator')
     if proc.poll() is None:
         kids.update(children(proc.pid))
         targets = [proc.pid] + (sorted(kids) if to_all else [])
@@ -103,7 +109,7 @@ def trial(i: int, rng: random.Random, scenario: str, max_delay_s: float,
     problems = []
     lines = [ln for ln in err.splitlines() if ln.strip()]
     if proc.returncode not in (0, SIGNALS[sig]):
-        problems.append(f'exit {proc.returncode}')
+        problems.append(f'exit {proc.returncode} ({lines[-1] if lines else "no message"})')
     if proc.returncode != 0 and len(lines) != 1 or 'Traceback' in err:
         problems.append(f'stderr: {lines[-1] if lines else "(empty)"} ({len(lines)} lines)')
     time.sleep(0.5)
@@ -135,8 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--trials', type=int, default=20)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--scenario', default='quick', help='quick or paper')
-    ap.add_argument('--max-delay', type=float, default=20.0,
-                    help='latest moment of the signal, wall s after the start')
+    ap.add_argument('--max-delay', type=float, default=15.0,
+                    help='latest moment of the signal, wall s after the recording began')
     ap.add_argument('--keep', type=Path, default=None, help='keep the runs here')
     args = ap.parse_args(argv)
     rng = random.Random(args.seed)
