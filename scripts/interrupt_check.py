@@ -70,7 +70,7 @@ def readable(bag: Path) -> tuple[int, int]:
 
 
 def trial(i: int, rng: random.Random, scenario: str, max_delay_s: float,
-          tmp: Path) -> tuple[bool, str]:
+          tmp: Path, from_start: bool = False) -> tuple[bool, str]:
     """One interrupted run; (passed, one line)."""
     sig = rng.choice(list(SIGNALS))
     to_all = rng.random() < 0.75
@@ -82,7 +82,7 @@ def trial(i: int, rng: random.Random, scenario: str, max_delay_s: float,
                             stderr=subprocess.PIPE, text=True)
     kids: set[int] = set()
     t_start = time.monotonic() + 120.0  # give up waiting for the recording after this
-    while time.monotonic() < t_start and proc.poll() is None \
+    while not from_start and time.monotonic() < t_start and proc.poll() is None \
             and not list((out / 'bag').glob('*.mcap')):
         kids.update(children(proc.pid))
         time.sleep(0.05)
@@ -90,8 +90,9 @@ def trial(i: int, rng: random.Random, scenario: str, max_delay_s: float,
     while time.monotonic() < t_end and proc.poll() is None:
         kids.update(children(proc.pid))
         time.sleep(0.05)
-    what = f'trial {i + 1:2d}: {signal.Signals(sig).name} {delay:5.1f} s into the recording ' \
-        'to ' + ('every process' if to_all else 'the orchestrator')
+    what = f'trial {i + 1:2d}: {signal.Signals(sig).name} {delay:5.1f} s into the ' + \
+        ('run' if from_start else 'recording') + ' to ' + \
+        ('every process' if to_all else 'the orchestrator')
     if proc.poll() is None:
         kids.update(children(proc.pid))
         targets = [proc.pid] + (sorted(kids) if to_all else [])
@@ -143,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--scenario', default='quick', help='quick or paper')
     ap.add_argument('--max-delay', type=float, default=15.0,
                     help='latest moment of the signal, wall s after the recording began')
+    ap.add_argument('--from-start', action='store_true',
+                    help='count the moment from the launch (start-up included), not from '
+                         'the recording\'s start')
     ap.add_argument('--keep', type=Path, default=None, help='keep the runs here')
     args = ap.parse_args(argv)
     rng = random.Random(args.seed)
@@ -151,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         where = args.keep or Path(tmp)
         where.mkdir(parents=True, exist_ok=True)
         for i in range(args.trials):
-            ok, line = trial(i, rng, args.scenario, args.max_delay, where)
+            ok, line = trial(i, rng, args.scenario, args.max_delay, where, args.from_start)
             passed += ok
             print(line, flush=True)
     print(f'{passed} of {args.trials} trials passed')
