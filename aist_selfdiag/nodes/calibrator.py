@@ -139,6 +139,10 @@ class CalibratorNode(SimNode):
         self.status_ns = int(round(num(p, 'sim.follower_status_period_s') * 1e9))
         self.checkpoints: list[tuple[int, int, str]] = []  # (t_ns, seq, command)
         self.pub_imu = self.publisher('/fog/imu_calibrated')
+        # Nobody takes the calibrated rate in a graph without a recorder or a noise
+        # estimator (replay): it is then not published at all.
+        self.publish_calibrated = graph.expected_subscribers('/fog/imu_calibrated',
+                                                             self.graph_nodes) > 0
         self.pub_result = self.publisher('/calibration/result')
         self.pub_diag = self.publisher('/diagnostics')
         self.send_status('ready', 0, 0)
@@ -153,8 +157,8 @@ class CalibratorNode(SimNode):
             self._still_ticks = 0
             self.create_timer(0.1, self._report_waiting,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.subscribe('/fog/imu', Imu, self.on_imu)
-        self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star)
+        self.subscribe('/fog/imu', Imu, self.on_imu, raw=True)
+        self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star, raw=True)
         self.imu_msg = wire.make('sensor_msgs/msg/Imu')
         self.imu_msg.header.frame_id = 'body'
         self.imu_msg.linear_acceleration_covariance[0] = -1.0
@@ -205,18 +209,16 @@ class CalibratorNode(SimNode):
             self.publish_diagnostics(t)
 
     # --- inputs -----------------------------------------------------------------------
-    def on_imu(self, msg: Imu) -> None:
-        t = from_msg(msg.header.stamp)
-        w = msg.angular_velocity
-        self.gyro.append((t, np.array((w.x, w.y, w.z))))
+    def on_imu(self, data: bytes) -> None:
+        t, w = _fields(data, wire.IMU_ANGULAR_VELOCITY, 'sensor_msgs/msg/Imu')
+        self.gyro.append((t, np.array(w)))
         self.gyro_latest = t
         self.received += 1
         self.process()
 
-    def on_star(self, msg: QuaternionStamped) -> None:
-        t = from_msg(msg.header.stamp)
-        q = msg.quaternion
-        self.star.append((t, np.array((q.x, q.y, q.z, q.w))))
+    def on_star(self, data: bytes) -> None:
+        t, q = _fields(data, wire.QUATERNION_STAMPED, 'geometry_msgs/msg/QuaternionStamped')
+        self.star.append((t, np.array(q)))
         self.star_latest = t
         self.received += 1
         self.process()
@@ -334,18 +336,8 @@ class CalibratorNode(SimNode):
         used = self._used_reading(reading)
         body = self.g_inv @ (used - self.applied.bias_rad_s)
         self.monitor.add_gyro(t, body, self.dt)
-        m = self.imu_msg
-        m.header.stamp = wire.stamp(t)
-        m.angular_velocity = wire.vector3(body)
-        m.angular_velocity_covariance = self.out_cov
-        q = self.lsq.attitude
-        if q is None:
-            m.orientation = wire.quaternion((0.0, 0.0, 0.0, 1.0))
-            m.orientation_covariance = NO_ORIENTATION
-        else:
-            m.orientation = wire.quaternion(q)
-            m.orientation_covariance = self.lsq.attitude_covariance.reshape(-1)
-        self.pub_imu(m)
+        if self.publish_calibrated:
+            self.publish_calibrated_rate(t, body)
         self.done_gyro_ns = t
         if self.detector is not None:
             self.detector.add_gyro(t, used, self.dt)
@@ -359,6 +351,21 @@ class CalibratorNode(SimNode):
         if self._due('status', t, self.status_ns):
             self.send_status('running', 0, t)
         self.fire_checkpoints()
+
+    def publish_calibrated_rate(self, t: int, body: np.ndarray) -> None:
+        """/fog/imu_calibrated: the body rate with the estimator's attitude."""
+        m = self.imu_msg
+        m.header.stamp = wire.stamp(t)
+        m.angular_velocity = wire.vector3(body)
+        m.angular_velocity_covariance = self.out_cov
+        q = self.lsq.attitude
+        if q is None:
+            m.orientation = wire.quaternion((0.0, 0.0, 0.0, 1.0))
+            m.orientation_covariance = NO_ORIENTATION
+        else:
+            m.orientation = wire.quaternion(q)
+            m.orientation_covariance = self.lsq.attitude_covariance.reshape(-1)
+        self.pub_imu(m)
 
     def _due(self, what: str, t: int, period: int) -> bool:
         """True once per period: at its multiples (live grid) or first sample past them."""
@@ -532,6 +539,17 @@ class CalibratorNode(SimNode):
             'dropout_end_s': '' if last is None or last.end_ns is None else _time(last.end_ns),
         }
         return _status(level, 'star_tracker', message, 'star_tracker', values)
+
+
+def _fields(data: bytes, field: tuple[int, int], msgtype: str) -> tuple[int, tuple]:
+    """(stamp ns, values) of a raw Imu (angular velocity) or QuaternionStamped message."""
+    got = wire.stamped_floats(data, field)
+    if got is not None:
+        return got
+    msg = wire.deserialize(data, msgtype)
+    v = msg.angular_velocity if hasattr(msg, 'angular_velocity') else msg.quaternion
+    values = (v.x, v.y, v.z) if hasattr(msg, 'angular_velocity') else (v.x, v.y, v.z, v.w)
+    return wire.stamp_ns(msg.header), values
 
 
 def _status(level: int, name: str, message: str, hardware_id: str, values: dict):

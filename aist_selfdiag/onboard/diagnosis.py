@@ -63,6 +63,7 @@ class ChannelMonitor:
     def __init__(self, nominal_axes: np.ndarray, datasheet_sigma_rad_s: np.ndarray,
                  thresholds: DiagnosisThresholds | None = None):
         self.e0 = np.asarray(nominal_axes, dtype=float)
+        self._e0 = self.e0.tolist()
         self.sigma_ref = np.asarray(datasheet_sigma_rad_s, dtype=float)
         self.th = thresholds or DiagnosisThresholds()
         self.reset()
@@ -85,13 +86,22 @@ class ChannelMonitor:
 
     def add_gyro(self, t_ns: int, body_rate: np.ndarray, dt: float) -> None:
         """One corrected body-rate sample (mean rate over (t - dt, t], rad/s)."""
-        w = self.e0 @ body_rate
-        if self._w2 is not None:
-            self._d2[self._dn % self.th.noise_window] = w - 2.0 * self._w1 + self._w2
+        (a, b, c), (d, e, f), (g, h, i) = self._e0
+        x, y, z = body_rate.tolist()
+        w = (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z)
+        w1, w2 = self._w1, self._w2
+        if w2 is not None:
+            self._d2[self._dn % self.th.noise_window] = (w[0] - 2.0 * w1[0] + w2[0],
+                                                         w[1] - 2.0 * w1[1] + w2[1],
+                                                         w[2] - 2.0 * w1[2] + w2[2])
             self._dn += 1
-        self._w2, self._w1 = self._w1, w
-        if self.seg is not None and self.seg.q_anchor is not None:
-            self.seg.theta += w * dt
+        self._w2, self._w1 = w1, w
+        s = self.seg
+        if s is not None and s.q_anchor is not None:
+            th = s.theta
+            th[0] += w[0] * dt
+            th[1] += w[1] * dt
+            th[2] += w[2] * dt
 
     def add_star_tracker(self, t_ns: int, q: np.ndarray) -> None:
         """One valid star-tracker attitude (x, y, z, w)."""

@@ -332,19 +332,26 @@ class EstimatorGuard:
         self._next_ns: int | None = None
         self.excluded: dict[int, int] = {}  # channel -> onset used
         self.rollbacks = 0
+        self._methods: dict[str, list] = {}
 
     def __getitem__(self, name: str) -> Any:
         return self.estimators[name]
+
+    def _bound(self, method: str) -> list:
+        """The estimators' bound methods of that name (cached until the copies change)."""
+        fns = self._methods.get(method)
+        if fns is None:
+            fns = [getattr(e, method) for e in self.estimators.values() if hasattr(e, method)]
+            self._methods[method] = fns
+        return fns
 
     def call(self, t_ns: int, method: str, *args: Any) -> None:
         t = int(t_ns)
         if self._next_ns is None or t >= self._next_ns:
             self._snapshot(t)
         self._calls.append((t, method, args))
-        for est in self.estimators.values():
-            fn = getattr(est, method, None)
-            if fn is not None:
-                fn(*args)
+        for fn in self._bound(method):
+            fn(*args)
 
     def _snapshot(self, t: int) -> None:
         self._snaps.append((t, self._base + len(self._calls), copy.deepcopy(self.estimators)))
@@ -375,6 +382,7 @@ class EstimatorGuard:
         while self._base + len(self._calls) > index:
             self._calls.pop()
         self.estimators = copy.deepcopy(copies)
+        self._methods = {}
         self._next_ns = (t_snap // self.snapshot_ns + 1) * self.snapshot_ns
         onset = max(onset, t_snap)
         pos = next((k for k, c in enumerate(calls) if c[0] >= onset), len(calls))

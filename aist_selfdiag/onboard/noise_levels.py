@@ -21,44 +21,48 @@ from aist_selfdiag.onboard.noise import RecursiveMoments
 
 GATE = 5.0       # samples beyond this many sigma are left out (torque steps)
 START = 100      # samples for the robust starting estimate of the gate
-BATCH = 50       # second differences per block update
+BATCH = 256      # readings per block update (the level is read every few seconds)
 
 
 class GyroNoiseMeter:
     """Streams raw readings (3,) rad/s at a fixed period dt_s; sigma and ARW per channel.
 
-    Second differences are taken in batches of BATCH (formula (11) in its block form).
+    Readings are taken in blocks of BATCH (formula (11) in its block form); a non-finite
+    reading leaves out the second differences it enters.
     """
 
     def __init__(self, dt_s: float) -> None:
         self.dt = float(dt_s)
-        self._prev: list[list[float]] = []
-        self._pending: list[list[float]] = []
+        self._buf = np.empty((BATCH + 2, 3))
+        self._k = 0
+        self._start: list[np.ndarray] = []
         self._gate: np.ndarray | None = None
         self._moments = [RecursiveMoments() for _ in range(3)]  # one per channel
         self.rejected = np.zeros(3, dtype=int)
 
     def add(self, reading: np.ndarray) -> None:
-        """One raw reading (3,) rad/s; a non-finite reading restarts the differences."""
-        y = [float(v) for v in reading]
-        if not all(math.isfinite(v) for v in y):
-            self._prev = []
-            return
-        prev = self._prev
-        prev.append(y)
-        if len(prev) < 3:
-            return
-        a, b, c = prev[0], prev[1], prev[2]
-        self._pending.append([c[i] - 2.0 * b[i] + a[i] for i in range(3)])
-        prev.pop(0)
-        if len(self._pending) >= (START if self._gate is None else BATCH):
+        """One raw reading (3,) rad/s."""
+        self._buf[self._k] = reading
+        self._k += 1
+        if self._k == len(self._buf):
             self._flush()
 
     def _flush(self) -> None:
-        d = np.array(self._pending) / math.sqrt(6.0)
-        self._pending = []
+        y = self._buf[:self._k]
+        if len(y) < 3:
+            return
+        d = (y[2:] - 2.0 * y[1:-1] + y[:-2]) / math.sqrt(6.0)
+        d = d[np.all(np.isfinite(d), axis=1)]
+        self._buf[:2] = y[-2:]
+        self._k = 2
         if self._gate is None:
-            self._gate = 1.4826 * np.median(np.abs(d), axis=0)
+            self._start.append(d)
+            first = np.concatenate(self._start)
+            if len(first) < START:
+                return
+            self._start = []
+            self._gate = 1.4826 * np.median(np.abs(first[:START]), axis=0)
+            d = first
         for i in range(3):
             keep = np.abs(d[:, i]) <= GATE * self._gate[i]
             self.rejected[i] += int(np.count_nonzero(~keep))

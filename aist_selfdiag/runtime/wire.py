@@ -8,6 +8,7 @@ made here, which are canonical: the same message always gives the same payload.
 from __future__ import annotations
 
 import copy
+import struct
 from functools import lru_cache
 from typing import Any
 
@@ -73,3 +74,25 @@ def to_bytes(msg: Any) -> bytes:
     data = bytes(serialize(msg, msg.__msgtype__))
     pad = -len(data) % 4
     return data + b'\0' * pad if pad else data
+
+
+# Fixed places of the float64 fields a node reads fast, counted in bytes from the 8-aligned
+# end of the header's frame_id (little-endian CDR): (first byte, how many).
+IMU_ANGULAR_VELOCITY = (104, 3)   # sensor_msgs/msg/Imu angular_velocity x, y, z
+QUATERNION_STAMPED = (0, 4)       # geometry_msgs/msg/QuaternionStamped quaternion x, y, z, w
+_STAMP = struct.Struct('<iI')
+_FLOATS = {n: struct.Struct(f'<{n}d') for n in (3, 4)}
+
+
+def stamped_floats(data: bytes, field: tuple[int, int]) -> tuple[int, tuple[float, ...]] | None:
+    """(header stamp ns, the field's float64 values) of a CDR message that starts with a
+    std_msgs/Header, read in place; None when it is not little-endian CDR (then decode it)."""
+    if len(data) < 16 or data[1] != 1 or data[0] != 0:
+        return None
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    n = int.from_bytes(data[12:16], 'little')
+    first, count = field
+    at = 4 + ((12 + n + 7) & ~7) + first
+    if at + 8 * count > len(data):
+        return None
+    return sec * 1_000_000_000 + nsec, _FLOATS[count].unpack_from(data, at)

@@ -46,6 +46,7 @@ class SegmentDetector:
     ) -> None:
         e0 = np.eye(3) if nominal_axes is None else np.asarray(nominal_axes, dtype=float)
         self._e0_inv = np.linalg.inv(e0 / np.linalg.norm(e0, axis=1, keepdims=True))
+        self._m = self._e0_inv.tolist()
         self.slew_on, self.slew_off = slew_threshold_rad_s, hysteresis * slew_threshold_rad_s
         self.quiet_in, self.quiet_out = quiet_threshold_rad_s, quiet_threshold_rad_s / hysteresis
         self._min_ns = {"slew": _s_to_ns(min_slew_s), "hold": _s_to_ns(min_hold_s)}
@@ -82,23 +83,32 @@ class SegmentDetector:
         if self._st_ok and t_ns - self._t_st > self._gap_ns:
             self._st_ok = False
             self._close(self._t_st)
-        w = self._e0_inv @ np.asarray(reading, dtype=float)
-        mag = float(np.linalg.norm(w))
-        t_start = t_ns - _s_to_ns(dt_s)
+        (a, b, c), (d, e, f), (g, h, i) = self._m
+        x, y, z = (reading.tolist() if isinstance(reading, np.ndarray)
+                   else [float(v) for v in reading])
+        w0, w1, w2 = a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z
+        mag = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        t_start = t_ns - round(dt_s * 1e9)
         if self._kind == "slew":
             if mag < self.slew_off:
                 self._close(t_ns)
             else:
-                self._angle += w * dt_s
+                self._turn(w0, w1, w2, dt_s)
         elif self._kind == "hold" and mag > self.quiet_out:
             self._close(t_start)
         if self._kind is None and self._st_ok:
             t0 = max(t_start, self._t_st)
             if mag > self.slew_on:
                 self._open("slew", t0)
-                self._angle += w * dt_s
+                self._turn(w0, w1, w2, dt_s)
             elif mag < self.quiet_in:
                 self._open("hold", t0)
+
+    def _turn(self, w0: float, w1: float, w2: float, dt_s: float) -> None:
+        a = self._angle
+        a[0] += w0 * dt_s
+        a[1] += w1 * dt_s
+        a[2] += w2 * dt_s
 
     def add_star_tracker(self, t_ns: int, q: np.ndarray) -> None:
         """One star-tracker sample; only its validity and time matter here."""
