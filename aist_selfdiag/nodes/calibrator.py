@@ -105,6 +105,7 @@ class CalibratorNode(SimNode):
         self.sigma_datasheet = fog.sigma_per_sample(self.dt)
         self.arw_datasheet = fog.arw_rad_rt_s
         self.noise_meter = GyroNoiseMeter(self.dt)
+        self.noise_known = False
         self.monitor = ChannelMonitor(fog.nominal_axes, self.sigma_datasheet,
                                       diagnosis_thresholds(p))
         self.faults = FaultDetector(fog.nominal_axes, self.sigma_datasheet, self.dt,
@@ -332,6 +333,9 @@ class CalibratorNode(SimNode):
         if len(self.faults.warnings) > n_warnings:
             self.on_noise_mismatch(self.faults.warnings[n_warnings:], t)
         self.noise_meter.add(reading)
+        if not self.noise_known and self.noise_meter.sigma() is not None:
+            self.noise_known = True  # the first measured level, at once
+            self.follow_noise_levels(t)
         self.guard.call(t, 'add_gyro', t, reading, self.dt)
         used = self._used_reading(reading)
         body = self.g_inv @ (used - self.applied.bias_rad_s)

@@ -10,7 +10,10 @@ Publishes /fog/rate_filtered (the mean rate over each sample interval, like the 
 with its 1-sigma as covariance) and /noise/estimate (that noise estimate).
 
 A sample of (t - dt, t] is filtered only once the wheel command and momentum of the
-control period holding it have arrived, so the result does not depend on arrival order.
+control period holding it and the maneuver plan of its phase have arrived, so the result
+does not depend on arrival order: a plan marked apply_calibration says the calibrator
+applies its estimate at the phase's start, and the filter switches to it (waiting for that
+applied /calibration/result) from the first sample after.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from aist_selfdiag.runtime import wire
 from aist_selfdiag.runtime.config import Timing, num, orbit_params
 from aist_selfdiag.runtime.sim_node import SimNode, run_node
 from aist_selfdiag.runtime.stamps import from_msg
-from aist_selfdiag_msgs.msg import CalibrationResult, SimCommand
+from aist_selfdiag_msgs.msg import CalibrationResult, ManeuverPlan, SimCommand
 
 
 def rate_filter_statement(p: dict) -> dict:
@@ -71,6 +74,7 @@ class NoiseEstimatorNode(SimNode):
         self.torque: dict[int, np.ndarray] = {}
         self.momentum: dict[int, np.ndarray] = {}  # reported wheel momentum by stamp
         self.apply_ns: list[int] = []  # calibration switches still ahead, in order
+        self.plans: list[tuple[int, int]] = []  # (start, end) ns of the plans received
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
         self.tracking = bool(p.get('calibrator.track_after_apply', True))
         self.applied: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -88,6 +92,7 @@ class NoiseEstimatorNode(SimNode):
         self.subscribe('/rw/momentum', Vector3Stamped, self.on_momentum)
         self.subscribe('/fog/imu_calibrated', Imu, self.on_rate)
         self.subscribe('/calibration/result', CalibrationResult, self.on_calibration)
+        self.subscribe('/maneuver/plan', ManeuverPlan, self.on_plan)
         self.msg = wire.make('sensor_msgs/msg/Imu')
         self.msg.header.frame_id = 'body'
         self.msg.orientation_covariance[0] = -1.0
@@ -117,11 +122,22 @@ class NoiseEstimatorNode(SimNode):
         self.samples.append((from_msg(msg.header.stamp), np.array((w.x, w.y, w.z)), att))
         self.process()
 
+    def on_plan(self, msg: ManeuverPlan) -> None:
+        """A phase's plan: whether the calibration is applied at its start (the calibrator
+        publishes that applied estimate stamped there)."""
+        t0, t1 = int(round(msg.t_start * 1e9)), int(round(msg.t_end * 1e9))
+        self.plans.append((t0, t1))
+        if msg.apply_calibration:
+            self.apply_ns = sorted(set(self.apply_ns) | {t0})
+        self.process()
+
+    def planned(self, t: int) -> bool:
+        """Whether the plan of the phase holding the sample (t - dt, t] has arrived."""
+        return any(t0 < t <= t1 for t0, t1 in self.plans)
+
     def on_command(self, cmd: SimCommand) -> None:
         t = int(round(cmd.t_end * 1e9))
-        if cmd.command == 'apply_calibration':
-            self.apply_ns.append(t)
-        elif cmd.command in ('sync', 'finish'):
+        if cmd.command in ('sync', 'finish'):
             if cmd.command == 'finish':
                 self.finish_seqs.add(cmd.seq)
             self.checkpoints.append((t, cmd.seq))
@@ -132,7 +148,7 @@ class NoiseEstimatorNode(SimNode):
         while self.samples:
             t, z, att = self.samples[0]
             t_c = ((t - 1) // ctrl) * ctrl
-            if t_c not in self.torque or t_c not in self.momentum:
+            if t_c not in self.torque or t_c not in self.momentum or not self.planned(t):
                 return
             if self.apply_ns and t > self.apply_ns[0] and self.apply_ns[0] not in self.applied:
                 return
@@ -193,7 +209,8 @@ class NoiseEstimatorNode(SimNode):
         self.checkpoints.sort()
         while self.checkpoints and self.checkpoints[0][0] <= self.done_ns:
             t, seq = self.checkpoints.pop(0)
-            self.publish_estimate(t)
+            if seq in self.finish_seqs:  # at the end nothing lies beyond t; a sync may
+                self.publish_estimate(t)  # come when later samples are already filtered
             self.send_status('finished' if seq in self.finish_seqs else 'synced', seq, t)
 
     def publish_estimate(self, t: int) -> None:

@@ -44,7 +44,8 @@ class GyroNoiseMeter:
         """One raw reading (3,) rad/s."""
         self._buf[self._k] = reading
         self._k += 1
-        if self._k == len(self._buf):
+        # The first block as soon as START differences exist, so a level is known early.
+        if self._k == len(self._buf) or (self._gate is None and self._k == START + 2):
             self._flush()
 
     def _flush(self) -> None:
@@ -58,7 +59,7 @@ class GyroNoiseMeter:
         if self._gate is None:
             self._start.append(d)
             first = np.concatenate(self._start)
-            if len(first) < START:
+            if len(first) < START:  # non-finite readings left some out
                 return
             self._start = []
             self._gate = 1.4826 * np.median(np.abs(first[:START]), axis=0)

@@ -49,7 +49,7 @@ SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
                             '/maneuver/plan', '/calibration/result'),
     'calibrator': ('/fog/imu', '/star_tracker/attitude', '/maneuver/phase'),
     'noise_estimator': ('/fog/imu_calibrated', '/rw/torque_cmd', '/rw/momentum',
-                        '/calibration/result'),
+                        '/calibration/result', '/maneuver/plan'),
     'orchestrator': ('/diagnostics', '/calibration/result'),
 }
 
