@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from aist_selfdiag.runtime.monte_carlo import format_table, spread
+from aist_selfdiag.report.campaign import format_table, spread
 
 
 def fake_reports(n: int, sigma_scale: float, seed: int = 0) -> list[dict]:
