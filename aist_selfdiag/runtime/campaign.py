@@ -116,8 +116,6 @@ def parse_sweep(text: str, defaults: dict[str, Any]) -> dict[str, Any]:
         values = [yaml.safe_load(v) for v in raw]
     except yaml.YAMLError:
         raise ConfigError(f'--sweep {name}: cannot read the values {rest!r}') from None
-    if len({json.dumps(v) for v in values}) != len(values):
-        raise ConfigError(f'--sweep {name}: a value is given twice')
     if name.startswith('scenario.'):
         parts = name.split('.')
         if len(parts) != 3 or parts[2] not in SCENARIO_FIELDS:
@@ -130,14 +128,20 @@ def parse_sweep(text: str, defaults: dict[str, Any]) -> dict[str, Any]:
                 what = 'a whole number of at least 1' if parts[2] == 'turns' else \
                     'a positive number'
                 raise ConfigError(f'--sweep {name}: {v!r} is not {what}')
-        return {'name': name, 'kind': 'scenario', 'values': values}
+        return {'name': name, 'kind': 'scenario', 'values': _distinct(name, values)}
     if name not in defaults:
         raise ConfigError(f'unknown parameter {name} in --sweep')
     default = defaults[name]
     if isinstance(default, float):  # a ROS double stays a double (2 -> 2.0)
         values = [float(v) if isinstance(v, int) and not isinstance(v, bool) else v
                   for v in values]
-    return {'name': name, 'kind': 'parameter', 'values': values}
+    return {'name': name, 'kind': 'parameter', 'values': _distinct(name, values)}
+
+
+def _distinct(name: str, values: list[Any]) -> list[Any]:
+    if len({json.dumps(v) for v in values}) != len(values):
+        raise ConfigError(f'--sweep {name}: a value is given twice')
+    return values
 
 
 def sweep_scenario(text: str, name: str, value: Any, accel_deg_s2: float) -> str:
