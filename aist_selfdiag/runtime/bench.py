@@ -7,10 +7,12 @@ quotes medians. Nothing here is a test: it prints figures.
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +63,32 @@ def replay_once(bag: Path, out: Path, extra: tuple[str, ...] = ()) -> dict[str, 
     return {'sim_s': span, 'wall_s': doc['wall_time_s'], 'rtf': doc['real_time_factor'],
             'messages': msgs, 'messages_per_s': msgs / doc['wall_time_s'],
             'processes': doc.get('processes', {})}
+
+
+def campaign_throughput(scenario: str, runs: int, first_seed: int, jobs: int | None,
+                        tmp: Path) -> dict[str, Any]:
+    """The same seeds back to back (run_all.py --single-process, one after the other) and
+    as one campaign (scripts/monte_carlo.py on its local cluster, start-up and products
+    included): simulated seconds per wall second of each, and their ratio."""
+    seeds = range(first_seed, first_seed + runs)
+    t0 = time.monotonic()
+    sim = sum(run_once(scenario, s, tmp / f'back_to_back{s}',
+                       ('--single-process', '--knowledge', 'realistic'))['sim_s'] for s in seeds)
+    wall_b2b = time.monotonic() - t0
+    cmd = [sys.executable, str(ROOT / 'scripts' / 'monte_carlo.py'), '--scenario', scenario,
+           '--seeds', str(runs), '--first-seed', str(first_seed), '--out', str(tmp / 'campaign'),
+           '--no-progress'] + (['--jobs', str(jobs)] if jobs else [])
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall_c = time.monotonic() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f'campaign: {proc.stderr.strip().splitlines()[-1:]}')
+    doc = json.loads((tmp / 'campaign' / 'campaign.json').read_text())
+    sim_c = sum(r['sim_s'] for r in doc['runs'])
+    return {'scenario': scenario, 'runs': runs, 'workers': jobs or len(os.sched_getaffinity(0)),
+            'back_to_back': {'sim_s': sim, 'wall_s': wall_b2b, 'sim_per_wall': sim / wall_b2b},
+            'campaign': {'sim_s': sim_c, 'wall_s': wall_c, 'sim_per_wall': sim_c / wall_c},
+            'ratio': (sim_c / wall_c) / (sim / wall_b2b)}
 
 
 def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -114,7 +142,23 @@ def main(argv: list[str] | None = None) -> int:
                          '2 Hz star tracker, three 40 s star-tracker gaps and NaN samples')
     ap.add_argument('--single-process', action='store_true',
                     help='run the nodes in one process (run_all.py --single-process)')
+    ap.add_argument('--campaign', type=int, default=None, metavar='N',
+                    help='campaign throughput: N seeds of the first scenario back to back, '
+                         'then as one campaign (monte_carlo.py, one worker per core)')
     args = ap.parse_args(argv)
+    if args.campaign is not None:
+        name = args.scenarios.split(',')[0]
+        with tempfile.TemporaryDirectory(prefix='aist_bench_') as tmp:
+            r = campaign_throughput(name, args.campaign, args.seed, None, Path(tmp))
+        b, c = r['back_to_back'], r['campaign']
+        print(f"campaign throughput, {name} x {r['runs']}: back to back {b['sim_per_wall']:.1f} "
+              f"sim s per wall s ({b['wall_s']:.1f} wall s), campaign on {r['workers']} "
+              f"workers {c['sim_per_wall']:.1f} ({c['wall_s']:.1f} wall s): "
+              f"{r['ratio']:.2f}x", flush=True)
+        print(json.dumps(r, indent=2))
+        if args.json:
+            args.json.write_text(json.dumps(r, indent=2))
+        return 0
     extra = ('--single-process',) if args.single_process else ()
     mode = ' (single process)' if args.single_process else ''
     results: dict[str, Any] = {}

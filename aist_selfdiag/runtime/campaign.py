@@ -583,6 +583,11 @@ def open_cluster(scheduler: str | None, jobs: int, timeout_s: float):
             raise ConfigError(f'the scheduler at {scheduler} has no worker after '
                               f'{timeout_s:g} s') from None
         return client, None, f'scheduler {scheduler}'
+    import dask
+
+    # One task per worker thread at a time, the rest queued at the scheduler: a run goes
+    # to the next free worker, and a lost worker takes only its running run with it.
+    dask.config.set({'distributed.scheduler.worker-saturation': 1.0})
     # ':0': the scheduler's HTTP routes on a free port (8787 may be another cluster's)
     cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                            dashboard_address=':0', silence_logs=logging.ERROR)
