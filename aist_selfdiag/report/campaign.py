@@ -133,9 +133,10 @@ def format_table(rows: list[dict[str, Any]], method: str, n: int,
              f"{'parameter':<10}{'unit':>8}{'mean err':>11}{'spread':>10}{'rms σ':>10}"
              f"{'spread/σ':>10}{'≤3σ':>7}{'NEES':>7}"]
     for r in rows:
-        lines.append(f"{r['parameter']:<10}{r['unit']:>8}{r['mean_error']:11.3f}"
-                     f"{r['std']:10.3f}{r['rms_sigma']:10.3f}{r['std_over_sigma']:10.2f}"
-                     f"{_pct(r['within_3_sigma']):>7}{r['nees']:7.2f}")
+        lines.append(f"{r['parameter']:<10}{r['unit']:>8}{_f(r['mean_error'], '.3f', 11)}"
+                     f"{_f(r['std'], '.3f', 10)}{_f(r['rms_sigma'], '.3f', 10)}"
+                     f"{_f(r['std_over_sigma'], '.2f', 10)}{_pct(r['within_3_sigma']):>7}"
+                     f"{_f(r['nees'], '.2f', 7)}")
     if summary:
         lines.append(nees_line(summary))
     return '\n'.join(lines)
@@ -151,14 +152,21 @@ def _pct(x: float) -> str:
     return '-' if not math.isfinite(x) else f'{x:.0%}'
 
 
+def _f(x: float, spec: str, width: int = 0) -> str:
+    """A number, or '-' where there is none (a parameter no run estimated)."""
+    text = format(x, spec) if math.isfinite(x) else '-'
+    return text.rjust(width)
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """The honesty table of one method, as a markdown table."""
     out = ['| parameter | unit | runs | mean error | spread | rms σ | spread/σ | within 3σ '
            '| NEES |', '| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |']
     for r in rows:
-        out.append(f"| {r['parameter']} | {r['unit']} | {r['n']} | {r['mean_error']:.3f} "
-                   f"| {r['std']:.3f} | {r['rms_sigma']:.3f} | {r['std_over_sigma']:.2f} "
-                   f"| {_pct(r['within_3_sigma'])} | {r['nees']:.2f} |")
+        out.append(f"| {r['parameter']} | {r['unit']} | {r['n']} | "
+                   f"{_f(r['mean_error'], '.3f')} | {_f(r['std'], '.3f')} | "
+                   f"{_f(r['rms_sigma'], '.3f')} | {_f(r['std_over_sigma'], '.2f')} | "
+                   f"{_pct(r['within_3_sigma'])} | {_f(r['nees'], '.2f')} |")
     return '\n'.join(out)
 
 
@@ -171,7 +179,7 @@ def side_by_side(rows: dict[str, list[dict[str, Any]]]) -> str:
         cells = []
         for m in methods:
             r = rows[m][j]
-            cells += [f"{r['std_over_sigma']:.2f}", _pct(r['within_3_sigma'])]
+            cells += [_f(r['std_over_sigma'], '.2f'), _pct(r['within_3_sigma'])]
         out.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(out)
 
@@ -320,7 +328,8 @@ def markdown(doc: dict[str, Any], summary: dict[str, Any], out: Path) -> str:
              f"{len(doc['plan']) - len(runs)} missing. Seeds {doc['seeds'][0]}-"
              f"{doc['seeds'][-1]}" + (f" for each value of `{doc['sweep']['name']}`"
                                       if doc.get('sweep') else '') + '.', '',
-             f"Code revision {doc['revision']}. Command: `{' '.join(doc['command'])}`.", '']
+             f"Code revision {doc['revision']}. Command: `{' '.join(doc['command'])}`; "
+             f"any run K again: `python scripts/monte_carlo.py --rerun K --out {out}`.", '']
     if ok:
         walls = [r['wall_s'] for r in ok]
         lines += [f'Run wall time: median {np.median(walls):.1f} s, '

@@ -264,7 +264,8 @@ def define(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
             for i, v in enumerate(var) for j, s in enumerate(seeds)]
     return {
         'format': FORMAT, 'version': VERSION, 'id': uuid.uuid4().hex[:12],
-        'created_utc': utc_now(), 'command': [PROG, *argv], 'revision': code_revision(),
+        'created_utc': utc_now(), 'command': ['python', 'scripts/monte_carlo.py', *argv],
+        'revision': code_revision(),
         'scenario': {'spec': args.scenario, 'name': name, 'text': scenario_text},
         'params': params_text, 'knowledge': args.knowledge, 'seeds': seeds,
         'n_seeds': len(seeds), 'sweep': sweep, 'variants': var, 'plan': plan,
