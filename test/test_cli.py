@@ -83,3 +83,23 @@ def test_progress_on_a_terminal_is_a_bar_and_off_is_silent():
     off = io.StringIO()
     _feed(Progress(1000.0, False, stream=off), 1000.0, 1.0, ('hold',))
     assert off.getvalue() == ''
+
+
+def test_a_closed_output_pipe_loses_no_output(tmp_path):
+    # `run_all.py ... | head`: the reader goes away before the table is printed; the run
+    # still ends well and its calibration.json stands.
+    import json
+
+    import bag_factory
+
+    case = bag_factory.write_case('good', tmp_path)
+    proc = subprocess.Popen([sys.executable, str(SCRIPTS / 'run_all.py'), '--replay',
+                             str(case.path), '--out', str(tmp_path / 'out'), '--no-progress',
+                             '--imu-topic', bag_factory.IMU_TOPIC, '--attitude-topic',
+                             bag_factory.ATTITUDE_TOPIC], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=ROOT)
+    proc.stdout.close()
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    doc = json.loads((tmp_path / 'out' / 'calibration.json').read_text())
+    assert 'lsq' in doc['calibration'] and 'status' not in doc

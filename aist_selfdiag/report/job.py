@@ -13,6 +13,7 @@ Exit 0 on success; 1 with one line on stderr if the report cannot be built.
 from __future__ import annotations
 
 import json
+import os
 import resource
 import sys
 import time
@@ -62,7 +63,10 @@ def build_outputs(out: Path) -> None:
     (out / 'report.md').write_text(markdown(report, figures, out))
     report['processes']['report'] = own_usage(cpu0)
     (out / 'report.json').write_text(json.dumps(public(report), indent=2))
-    print_table(report, out)
+    try:
+        print_table(report, out)
+    except BrokenPipeError:  # the reader of the table has gone (| head): the files stand
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
 def main(argv: list[str] | None = None) -> int:

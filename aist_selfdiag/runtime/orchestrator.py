@@ -583,7 +583,10 @@ class ReplayRun:
         self.wrote_outputs = True
         for w in doc['warnings']:
             print(f'run_all.py: {warning_line(w)}', file=sys.stderr)
-        print(replay_table(doc, self.out))
+        try:
+            print(replay_table(doc, self.out))
+        except BrokenPipeError:  # the reader of the table has gone (| head): the file stands
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         if why:
             raise RunFailed(doc['message'])
 
