@@ -33,7 +33,12 @@ from aist_selfdiag.runtime.config import (
     num,
     write_params_file,
 )
-from aist_selfdiag.runtime.knowledge import PLANT_NODES, PROFILES, nominal_params
+from aist_selfdiag.runtime.knowledge import (
+    IDEAL_STATEMENT,
+    PLANT_NODES,
+    PROFILES,
+    nominal_params,
+)
 from aist_selfdiag.runtime.processes import DomainLease, NodeProcess, wait_all
 from aist_selfdiag.runtime.scenario import Scenario, load_scenario, resolve_axis
 from aist_selfdiag.runtime.stamps import from_msg
@@ -331,6 +336,8 @@ class LiveRun:
         self.profile = (getattr(args, 'knowledge', None) or self.scenario.knowledge
                         or str(self.params['knowledge.profile']))
         self.truth = draw_truth(self.params, self.profile)
+        if self.profile == 'ideal':  # the on-board software is told the model is exact
+            self.params.update(IDEAL_STATEMENT)
         self.out = args.out or default_out()
         self.bag = self.out / 'bag'
         if self.bag.exists():
