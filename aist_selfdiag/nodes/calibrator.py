@@ -29,7 +29,9 @@ samples anyway.
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
+from itertools import islice
 
 import numpy as np
 from geometry_msgs.msg import QuaternionStamped
@@ -75,6 +77,11 @@ RAD2DEG = 180.0 / math.pi
 GYRO, SEGMENT, STAR = 0, 1, 2
 NO_ORIENTATION = np.array([-1.0] + [0.0] * 8)
 STALL_TICKS = 10  # replay: 0.1 s ticks without progress before the fallback report
+MIN_BLOCK = 4  # replay: fewer gyro samples ready at once go one by one
+# Replay: gyro samples handled between two spins at most. The queues are taken again in
+# between, so the transport's receive buffers never fill while a long run is handled (a
+# sample dropped there is resent only at the writer's next heartbeat, seconds later).
+SPIN_BUDGET = 512
 
 
 class CalibratorNode(SimNode):
@@ -144,6 +151,11 @@ class CalibratorNode(SimNode):
         # estimator (replay): it is then not published at all.
         self.publish_calibrated = graph.expected_subscribers('/fog/imu_calibrated',
                                                              self.graph_nodes) > 0
+        # Replay without a per-sample output: the gyro samples that may go at once are
+        # taken as blocks (see _gyro_block); live runs take them one by one.
+        self.gyro_blocks = self.replay and not self.publish_calibrated
+        self.deferred = False  # samples taken but not yet handled (replay, see work)
+        self._star_since_gyro = False
         self.pub_result = self.publisher('/calibration/result')
         self.pub_diag = self.publisher('/diagnostics')
         self.send_status('ready', 0, 0)
@@ -158,6 +170,9 @@ class CalibratorNode(SimNode):
             self._still_ticks = 0
             self.create_timer(0.1, self._report_waiting,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._read_imu = _FieldReader(wire.IMU_ANGULAR_VELOCITY, 'sensor_msgs/msg/Imu')
+        self._read_star = _FieldReader(wire.QUATERNION_STAMPED,
+                                       'geometry_msgs/msg/QuaternionStamped')
         self.subscribe('/fog/imu', Imu, self.on_imu, raw=True)
         self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star, raw=True)
         self.imu_msg = wire.make('sensor_msgs/msg/Imu')
@@ -211,17 +226,24 @@ class CalibratorNode(SimNode):
 
     # --- inputs -----------------------------------------------------------------------
     def on_imu(self, data: bytes) -> None:
-        t, w = _fields(data, wire.IMU_ANGULAR_VELOCITY, 'sensor_msgs/msg/Imu')
-        self.gyro.append((t, np.array(w)))
+        t, w = self._read_imu(data)
         self.gyro_latest = t
         self.received += 1
+        if self.gyro_blocks:
+            self.gyro.append((t, w))  # made an array with its block
+            self.deferred = True
+            return
+        self.gyro.append((t, np.array(w)))
         self.process()
 
     def on_star(self, data: bytes) -> None:
-        t, q = _fields(data, wire.QUATERNION_STAMPED, 'geometry_msgs/msg/QuaternionStamped')
+        t, q = self._read_star(data)
         self.star.append((t, np.array(q)))
         self.star_latest = t
         self.received += 1
+        if self.gyro_blocks:
+            self.deferred = True
+            return
         self.process()
 
     def on_phase(self, msg: ManeuverPhase) -> None:
@@ -234,11 +256,15 @@ class CalibratorNode(SimNode):
         self.marker_ns = from_msg(msg.header.stamp)
         self.marker_end_ns = max(self.marker_ns, int(round(msg.t_end * 1e9)))
         self.received += 1
+        if self.gyro_blocks:
+            self.deferred = True
+            return
         self.process()
 
     def on_status(self, msg: SimStatus) -> None:
         if msg.node != 'player':
             return
+        self.work()  # what has arrived first
         if msg.state == 'done':
             self.input_total = int(msg.steps)
             self.fire_checkpoints()
@@ -246,7 +272,20 @@ class CalibratorNode(SimNode):
             self.player_held = max(self.player_held, int(msg.steps))
             self._answer_held()
 
+    def has_work(self) -> bool:
+        return self.deferred
+
+    def work(self) -> None:
+        """After each spin (replay): the samples taken in it, handled together, so that the
+        gyro samples that may go at once form one block whatever the order in which the
+        two topics' queues were taken; at most SPIN_BUDGET gyro samples before the next
+        spin."""
+        if self.deferred:
+            self.deferred = False
+            self.process()
+
     def on_command(self, cmd: SimCommand) -> None:
+        self.work()
         if cmd.command in ('apply_calibration', 'sync', 'finish'):
             t = int(round(cmd.t_end * 1e9))
             self.checkpoints.append((t, cmd.seq, cmd.command))
@@ -271,7 +310,9 @@ class CalibratorNode(SimNode):
 
     def process(self) -> None:
         """Handle every queued sample that may go now, then any command waiting on it."""
-        self._drain_ready()
+        if not self._drain_ready():
+            self.deferred = True  # the spin budget is spent: more after the next spin
+            return
         if self.checkpoints:
             self.fire_checkpoints()
         if self.replay and self.player_held > self.answered_held:
@@ -284,6 +325,8 @@ class CalibratorNode(SimNode):
         message still lies beyond the window (a sample here waits for one past a gap longer
         than the window), sends one more window. One answer per count received: a 'held'
         overtaken by messages sent after it needs none."""
+        if self.drain_ns is not None:
+            return  # finishing: the player has sent everything
         if self.received >= self.player_held > self.answered_held:
             self.answered_held = self.player_held
             if self.received != self.reported:
@@ -294,6 +337,8 @@ class CalibratorNode(SimNode):
         """Replay, a fallback to _answer_held: no progress for STALL_TICKS ticks of this
         timer while samples wait and more have arrived since the last report; say that
         everything received is held, so that the player sends more."""
+        if self.drain_ns is not None:
+            return
         if self.done_gyro_ns != self._tick_done:
             self._tick_done = self.done_gyro_ns
             self._still_ticks = 0
@@ -304,7 +349,10 @@ class CalibratorNode(SimNode):
             self.reported = self.received
             self.send_status('waiting', 0, self.done_gyro_ns, self.received)
 
-    def _drain_ready(self) -> None:
+    def _drain_ready(self) -> bool:
+        """Handle queued samples in stamp order while they may go; False when the spin
+        budget (replay blocks) ran out first."""
+        budget = SPIN_BUDGET if self.gyro_blocks else -1
         while True:
             heads = []
             if self.gyro:
@@ -314,24 +362,144 @@ class CalibratorNode(SimNode):
             if self.star:
                 heads.append((self.star[0][0], STAR))
             if not heads:
-                return
+                return True
             t, kind = min(heads)
             if not self._ready(t, kind):
-                return
+                return True
             if kind == GYRO:
-                self.handle_gyro(*self.gyro.popleft())
+                n = min(self._ready_gyro_run(heads), budget) if self.gyro_blocks else 0
+                if budget == 0:
+                    return False
+                budget -= max(n, 1) if budget > 0 else 0
+                if n >= MIN_BLOCK:
+                    self._gyro_block(n)
+                else:
+                    t, w = self.gyro.popleft()
+                    self.handle_gyro(t, w if n == 0 else np.array(w))
             elif kind == SEGMENT:
                 self.handle_segment(*self.segments.popleft())
             else:
                 self.handle_star(*self.star.popleft())
 
+    def _ready_gyro_run(self, heads: list[tuple[int, int]]) -> int:
+        """Replay: how many queued gyro samples may go now, before the next segment or
+        star-tracker sample (a gyro sample goes first at equal stamps)."""
+        limit = min(self.star_latest, self.marker_end_ns) if self.use_markers \
+            else self.star_latest
+        if self.drain_ns is not None:
+            limit = max(limit, self.drain_ns)
+        for t, kind in heads:
+            if kind != GYRO:
+                limit = min(limit, t)
+        n = 0
+        for t, _ in self.gyro:
+            if t > limit:
+                break
+            n += 1
+        return n
+
+    def _gyro_block(self, n: int) -> None:
+        """The first n queued gyro samples (ready, before any other event), as handle_gyro
+        on each in turn would take them, with the same outputs.
+
+        Rows between two events go to every estimator as one block; a row on which
+        something happens goes alone through handle_gyro: a diagnostics, result or status
+        time (_due), a checkpoint, the first measured noise level, a segment opening or
+        closing, and (after the fast fault checks, which run ahead) a fault or a noise
+        warning. A channel excluded meanwhile needs the reference rate after the update
+        at the run's first row, which that row then takes alone.
+        """
+        gyro = self.gyro
+        items = list(islice(gyro, n))
+        ts = np.fromiter((it[0] for it in items), np.int64, n)
+        ys = np.array([it[1] for it in items], dtype=float)
+        i = 0
+        while i < n:
+            k = self._plain_rows(ts, i)
+            if k > i and self.detector is not None:
+                k = i + self.detector.quiet_rows(ts[i:k], self._used_rows(ys[i:k]))
+            if k == i:
+                gyro.popleft()
+                self.handle_gyro(int(ts[i]), ys[i])
+                i += 1
+            else:
+                n_warnings = len(self.faults.warnings)
+                taken, found = self.faults.add_gyros(ts[i:k], ys[i:k])
+                event = bool(found) or len(self.faults.warnings) > n_warnings
+                end = i + taken - int(event)
+                if end > i:
+                    self._rest_block(ts[i:end], ys[i:end])
+                    for _ in range(end - i):
+                        gyro.popleft()
+                    i = end
+                if not event:
+                    continue
+                gyro.popleft()
+                t = int(ts[i])
+                self.now_ns = t
+                self._after_faults(t, found, n_warnings)
+                self._gyro_rest(t, ys[i])
+                i += 1
+            if i < n and (not gyro or gyro[0][0] != ts[i]):
+                return  # a checkpoint ('finish') has taken the rest in order
+
+    def _plain_rows(self, ts: np.ndarray, i: int) -> int:
+        """From row i, the first row on which something other than the estimators' work
+        is due (see _gyro_block)."""
+        if not self.noise_known or (self.excluded and self._star_since_gyro):
+            return i
+        due = [self.next_out.get(w) for w in ('diagnostics', 'result', 'status')]
+        if None in due:
+            return i
+        limit = min(due)
+        if self.checkpoints:
+            t, _, command = self.checkpoints[0]
+            if command != 'finish':
+                limit = min(limit, t)
+            elif self._input_complete(t):
+                return i
+        return max(i, int(np.searchsorted(ts, limit)))
+
+    def _used_rows(self, ys: np.ndarray) -> np.ndarray:
+        """_used_reading of each row."""
+        if not self.excluded:
+            return ys
+        out = ys.copy()
+        w = self.lsq.reference_rate
+        for j in self.excluded:
+            out[:, j] = self.applied.measurement_matrix[j] @ w + self.applied.bias_rad_s[j]
+        return out
+
+    def _rest_block(self, ts: np.ndarray, ys: np.ndarray) -> None:
+        """_gyro_rest on rows on which nothing else is due, as one block."""
+        t_last = int(ts[-1])
+        self.now_ns = t_last
+        self.noise_meter.add_many(ys)
+        self.guard.call(int(ts[0]), 'add_gyros', ts, ys, self.dt)
+        used = self._used_rows(ys)
+        body = np.matmul(self.g_inv, (used - self.applied.bias_rad_s)[:, :, None])[:, :, 0]
+        self.monitor.add_gyros(ts, body, self.dt)
+        self.done_gyro_ns = t_last
+        self._star_since_gyro = False
+        if self.detector is not None:  # quiet rows (see _gyro_block)
+            self.detector.take_quiet(ts, used, self.dt)
+
     def handle_gyro(self, t: int, reading: np.ndarray) -> None:
         self.now_ns = t
         n_warnings = len(self.faults.warnings)
-        for fault in self.faults.add_gyro(t, reading):
+        self._after_faults(t, self.faults.add_gyro(t, reading), n_warnings)
+        self._gyro_rest(t, reading)
+
+    def _after_faults(self, t: int, found: list[Fault], n_warnings: int) -> None:
+        """What the fast fault checks found at the gyro sample t."""
+        for fault in found:
             self.on_fault(fault, t)
         if len(self.faults.warnings) > n_warnings:
             self.on_noise_mismatch(self.faults.warnings[n_warnings:], t)
+
+    def _gyro_rest(self, t: int, reading: np.ndarray) -> None:
+        """handle_gyro after the fast fault checks."""
+        self._star_since_gyro = False
         self.noise_meter.add(reading)
         if not self.noise_known and self.noise_meter.sigma() is not None:
             self.noise_known = True  # the first measured level, at once
@@ -389,6 +557,7 @@ class CalibratorNode(SimNode):
 
     def handle_star(self, t: int, q: np.ndarray) -> None:
         self.now_ns = t
+        self._star_since_gyro = True
         for fault in self.faults.add_star_tracker(t, q):
             self.on_fault(fault, t)
         self.guard.call(t, 'add_star_tracker', t, q)
@@ -413,7 +582,8 @@ class CalibratorNode(SimNode):
                     return
                 self.checkpoints.pop(0)
                 self.drain_ns = max(t, self.gyro_latest, self.star_latest)
-                self._drain_ready()
+                while not self._drain_ready():
+                    pass  # everything, whatever the spin budget
                 if self.detector is not None:
                     self.detector.finish()
                 self.monitor.finish()
@@ -545,6 +715,29 @@ class CalibratorNode(SimNode):
         return _status(level, 'star_tracker', message, 'star_tracker', values)
 
 
+class _FieldReader:
+    """_fields for one message type in one unpack: the layout for the last frame_id length
+    seen is kept (a replayed bag's messages all have the same)."""
+
+    def __init__(self, field: tuple[int, int], msgtype: str) -> None:
+        self.field, self.msgtype = field, msgtype
+        self.n = -1
+        self.layout: struct.Struct | None = None
+
+    def __call__(self, data: bytes) -> tuple[int, tuple]:
+        layout = self.layout
+        if layout is not None and len(data) >= layout.size:
+            r = layout.unpack_from(data)
+            if r[0] == 0 and r[1] == 1 and r[4] == self.n:
+                return r[2] * 1_000_000_000 + r[3], r[5:]
+        if len(data) >= 16 and data[0] == 0 and data[1] == 1:
+            n = int.from_bytes(data[12:16], 'little')
+            first, count = self.field
+            at = 4 + ((12 + n + 7) & ~7) + first
+            self.n, self.layout = n, struct.Struct(f'<BB2xiII{at - 16}x{count}d')
+        return _fields(data, self.field, self.msgtype)
+
+
 def _fields(data: bytes, field: tuple[int, int], msgtype: str) -> tuple[int, tuple]:
     """(stamp ns, values) of a raw Imu (angular velocity) or QuaternionStamped message."""
     got = wire.stamped_floats(data, field)
@@ -556,13 +749,16 @@ def _fields(data: bytes, field: tuple[int, int], msgtype: str) -> tuple[int, tup
     return wire.stamp_ns(msg.header), values
 
 
+_DIAGNOSTIC_STATUS = wire.TYPES['diagnostic_msgs/msg/DiagnosticStatus']
+_KEY_VALUE = wire.TYPES['diagnostic_msgs/msg/KeyValue']
+
+
 def _status(level: int, name: str, message: str, hardware_id: str, values: dict):
-    """A diagnostic_msgs/DiagnosticStatus with its values as key/value strings."""
-    return wire.make(
-        'diagnostic_msgs/msg/DiagnosticStatus', level=level, name=name, message=message,
-        hardware_id=hardware_id,
-        values=[wire.make('diagnostic_msgs/msg/KeyValue', key=k, value=_fmt(v))
-                for k, v in values.items()])
+    """A diagnostic_msgs/DiagnosticStatus with its values as key/value strings (every
+    field given, so built directly rather than from a copied default)."""
+    return _DIAGNOSTIC_STATUS(
+        level=level, name=name, message=message, hardware_id=hardware_id,
+        values=[_KEY_VALUE(key=k, value=_fmt(v)) for k, v in values.items()])
 
 
 def _time(t_ns: int) -> str:

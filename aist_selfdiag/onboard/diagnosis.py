@@ -103,6 +103,36 @@ class ChannelMonitor:
             th[1] += w[1] * dt
             th[2] += w[2] * dt
 
+    def add_gyros(self, t_ns: np.ndarray, body_rates: np.ndarray, dt: float) -> None:
+        """Rows (N,) ns, (N, 3) rad/s of add_gyro in turn, as one block: the second
+        differences and the segment's angle by the same sums."""
+        b = np.asarray(body_rates, dtype=float)
+        i = 0
+        while i < len(b) and self._w2 is None:
+            self.add_gyro(int(t_ns[i]), b[i], dt)
+            i += 1
+        if i == len(b):
+            return
+        b = b[i:]
+        (a, bb, c), (d, e, f), (g, h, k) = self._e0
+        x, y, z = b[:, 0], b[:, 1], b[:, 2]
+        w = np.empty((len(b) + 2, 3))
+        w[0], w[1] = self._w2, self._w1
+        w[2:, 0] = a * x + bb * y + c * z
+        w[2:, 1] = d * x + e * y + f * z
+        w[2:, 2] = g * x + h * y + k * z
+        d2 = w[2:] - 2.0 * w[1:-1] + w[:-2]
+        n = self.th.noise_window
+        at = self._dn + np.arange(len(d2))
+        keep = slice(max(0, len(d2) - n), None)  # only the last window's rows survive
+        self._d2[at[keep] % n] = d2[keep]
+        self._dn += len(d2)
+        self._w2, self._w1 = tuple(w[-2].tolist()), tuple(w[-1].tolist())
+        s = self.seg
+        if s is not None and s.q_anchor is not None:
+            terms = np.concatenate((s.theta[None, :], w[2:] * dt))
+            s.theta[:] = np.cumsum(terms, axis=0)[-1]
+
     def add_star_tracker(self, t_ns: int, q: np.ndarray) -> None:
         """One valid star-tracker attitude (x, y, z, w)."""
         s = self.seg

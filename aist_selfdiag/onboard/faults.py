@@ -53,6 +53,15 @@ DESCRIPTION = {STUCK: 'stuck reading', BIAS_JUMP: 'bias jump', NOISE: 'noise inc
                DROPOUT: 'no valid attitude'}
 
 
+def column_median(a: np.ndarray) -> np.ndarray:
+    """np.median(a, axis=0) of a finite (n, k) array, the same values, by one partition."""
+    h = len(a) // 2
+    if len(a) % 2:
+        return np.partition(a, h, axis=0)[h]
+    part = np.partition(a, (h - 1, h), axis=0)
+    return (part[h - 1] + part[h]) / 2.0
+
+
 @dataclass(frozen=True)
 class FaultThresholds:
     """When a fault is declared (see the module doc); rates rad/s, times s."""
@@ -137,6 +146,7 @@ class FaultDetector:
         self.dropouts: list[Fault] = []         # star tracker, in order
         self.dropout: Fault | None = None       # the one in progress
         self._tol = (th.stuck_tolerance * self.sigma).tolist()
+        self._tol_array = th.stuck_tolerance * self.sigma
         self._noise_scale = (1.4826 / math.sqrt(6.0)) / np.where(self.sigma > 0.0, self.sigma,
                                                                   np.inf)
         self._last: list[float] | None = None
@@ -212,7 +222,7 @@ class FaultDetector:
                                                  y[2] - 2.0 * w1[2] + w2[2])
             self._dn += 1
             if self._dn >= self.n_noise and self._dn % self.n_check == 0:
-                ratio = np.median(np.abs(self._d2), axis=0) * self._noise_scale
+                ratio = column_median(np.abs(self._d2)) * self._noise_scale
                 if not self._baseline_done:
                     ratio = self._baseline(ratio, t)
                 for i in range(3):
@@ -227,6 +237,88 @@ class FaultDetector:
         self._reading = y
         self._t_prev = t
         return found
+
+    def add_gyros(self, t_ns: np.ndarray, readings: np.ndarray) -> tuple[int, list[Fault]]:
+        """Rows (N,) ns, (N, 3) rad/s of add_gyro in turn, up to the first row that finds a
+        fault or adds a warning: returns (rows taken, what the last row found).
+
+        The rows between two decisions (a noise check, a stuck run reaching stuck_s, a
+        dropout, a non-finite reading) are taken as one block with the same sums; each
+        decision row goes through add_gyro.
+        """
+        t = np.asarray(t_ns, dtype=np.int64)
+        y = np.asarray(readings, dtype=float)
+        n, i = len(t), 0
+        while i < n:
+            i += self._take_plain(t[i:], y[i:])
+            if i == n:
+                break
+            n_warnings = len(self.warnings)
+            found = self.add_gyro(int(t[i]), y[i])
+            i += 1
+            if found or len(self.warnings) > n_warnings:
+                return i, found
+        return n, []
+
+    def _take_plain(self, t: np.ndarray, y: np.ndarray) -> int:
+        """add_gyro on the leading rows that decide nothing (no noise check, stuck run
+        reaching stuck_s, dropout or non-finite reading), as one block; returns how many."""
+        if self._w2 is None or self._t_valid is None:
+            return 0
+        # The next noise check: the row after which _dn is a multiple of n_check, >= n_noise.
+        check = -(-max(self.n_noise, self._dn + 1) // self.n_check) * self.n_check
+        m = min(len(t), self.n_noise, check - self._dn - 1)
+        if self.dropout is None and m > 0 and t[:m].max() - self._t_valid > self.dropout_ns:
+            m = int(np.flatnonzero(t[:m] - self._t_valid > self.dropout_ns)[0])
+        if m > 0 and not np.isfinite(y[:m]).all():
+            m = int(np.flatnonzero(~np.isfinite(y[:m]).all(axis=1))[0])
+        if m == 0:
+            return 0
+        t, y = t[:m], y[:m]
+        w = np.empty((m + 2, 3))  # the readings with the two before
+        w[0], w[1] = self._w2, self._w1
+        w[2:] = y
+        same = np.abs(w[2:] - w[1:-1]) <= self._tol_array
+        if same.any():  # stuck-run counters, as add_gyro keeps them
+            rows = np.arange(m)[:, None]
+            last_change = np.maximum.accumulate(np.where(same, -1, rows), axis=0)
+            count = np.where(last_change < 0, np.array(self._same) + rows + 1,
+                             rows - last_change)
+            for i in range(3):
+                if i not in self.faults:
+                    reach = np.flatnonzero(count[:, i] + 1 >= self.n_stuck)
+                    if reach.size and reach[0] < m:
+                        m = int(reach[0])
+            if m == 0:
+                return 0
+            t_before = np.concatenate(([self._t_prev], t[:m - 1]))
+            for i in range(3):
+                starts = np.flatnonzero(count[:m, i] == 1)
+                if starts.size:
+                    self._run_start[i] = int(t_before[starts[-1]])
+            self._same = count[m - 1].tolist()
+            t, y, w = t[:m], y[:m], w[:m + 2]
+        else:
+            self._same = [0, 0, 0]
+        if self._t_first is None:
+            self._t_first = int(t[0])
+        d2 = w[2:] - 2.0 * w[1:-1] + w[:-2]
+        at = self._dn % self.n_noise
+        first = min(m, self.n_noise - at)
+        self._d2[at:at + first] = d2[:first]
+        self._d2[:m - first] = d2[first:]
+        self._dn += m
+        self._w2, self._w1 = w[-2].tolist(), w[-1].tolist()
+        f = np.empty(m)
+        f[0] = (int(t[0]) - self._t_gyro) * 1e-9
+        f[1:] = (t[1:] - t[:-1]) * 1e-9
+        terms = np.empty((m + 1, 3))
+        terms[0] = self._theta
+        np.multiply(y, f[:, None], out=terms[1:])
+        self._theta = np.cumsum(terms, axis=0)[-1].tolist()
+        self._last = self._reading = self._w1
+        self._t_gyro = self._t_prev = int(t[-1])
+        return m
 
     def _baseline(self, ratio: np.ndarray, t: int) -> np.ndarray:
         """The first full window: a channel already noisier than configured is a
@@ -319,7 +411,14 @@ class EstimatorGuard:
     multiple of snapshot_s; those older than history_s (except the newest of them) and the
     calls before the oldest copy are dropped. exclude(channel, onset_ns) is described in the
     module doc; an onset older than the oldest copy excludes the channel from that copy on.
+
+    A block call (a method of BLOCK_CALLS, e.g. add_gyros(t_ns (N,), rows (N, ...), ...))
+    is made at its first stamp and stands for its rows' calls in turn. A block that reaches
+    the next copy's stamp is split there, and exclude splits one at the onset, so copies
+    and the channel's exclusion fall at the same rows as with calls one by one.
     """
+
+    BLOCK_CALLS = frozenset({'add_gyros'})
 
     def __init__(self, estimators: dict[str, Any], history_s: float = 60.0,
                  snapshot_s: float = 10.0):
@@ -349,6 +448,12 @@ class EstimatorGuard:
         t = int(t_ns)
         if self._next_ns is None or t >= self._next_ns:
             self._snapshot(t)
+        if method in self.BLOCK_CALLS and args[0][-1] >= self._next_ns:
+            # Rows past the next copy's stamp: the copy is taken where the row calls would.
+            first, rest = self._split((t, method, args), self._next_ns)
+            self.call(first[0], method, *first[2])
+            self.call(rest[0], method, *rest[2])
+            return
         self._calls.append((t, method, args))
         for fn in self._bound(method):
             fn(*args)
@@ -361,6 +466,19 @@ class EstimatorGuard:
         while self._base < self._snaps[0][1]:
             self._calls.popleft()
             self._base += 1
+
+    def _split(self, call: tuple[int, str, tuple], onset: int) -> list[tuple[int, str, tuple]]:
+        """A block call with rows before and at or after onset as two calls (else itself)."""
+        t, method, args = call
+        if method not in self.BLOCK_CALLS:
+            return [call]
+        stamps = args[0]
+        cut = int(np.searchsorted(stamps, onset))
+        if cut == 0 or cut == len(stamps):
+            return [call]
+        rest = args[2:]
+        return [(t, method, (stamps[:cut], args[1][:cut], *rest)),
+                (int(stamps[cut]), method, (stamps[cut:], args[1][cut:], *rest))]
 
     def exclude(self, channel: int, onset_ns: int) -> None:
         """Stop using a channel from onset_ns on, withdrawing what it gave since then."""
@@ -385,6 +503,7 @@ class EstimatorGuard:
         self._methods = {}
         self._next_ns = (t_snap // self.snapshot_ns + 1) * self.snapshot_ns
         onset = max(onset, t_snap)
+        calls = [part for c in calls for part in self._split(c, onset)]
         pos = next((k for k, c in enumerate(calls) if c[0] >= onset), len(calls))
         calls.insert(pos, (onset, 'exclude_channel', (ch,)))
         self.excluded[ch] = onset

@@ -48,6 +48,19 @@ class GyroNoiseMeter:
         if self._k == len(self._buf) or (self._gate is None and self._k == START + 2):
             self._flush()
 
+    def add_many(self, readings: np.ndarray) -> None:
+        """Rows (N, 3) rad/s of add in turn (the same blocks)."""
+        y = np.asarray(readings, dtype=float)
+        i = 0
+        while i < len(y):
+            stop = START + 2 if self._gate is None and self._k < START + 2 else len(self._buf)
+            take = min(len(y) - i, stop - self._k)
+            self._buf[self._k:self._k + take] = y[i:i + take]
+            self._k += take
+            i += take
+            if self._k == stop:
+                self._flush()
+
     def _flush(self) -> None:
         y = self._buf[:self._k]
         if len(y) < 3:

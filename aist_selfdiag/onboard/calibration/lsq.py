@@ -30,6 +30,14 @@ from aist_selfdiag.onboard.noise import RecursiveMoments
 
 INNOVATION_BATCH = 50  # star-tracker innovations per block update of their moments
 
+# qmatrix entries from the products q_a q_b (index 4 a + b, x y z w = 0 1 2 3):
+# C + F (q_A + S q_B), e.g. 1 - 2 (yy + zz) and 2 (xy - zw).
+_QM_A = np.array([5, 1, 2, 1, 0, 6, 2, 6, 0])
+_QM_B = np.array([10, 11, 7, 11, 10, 3, 7, 3, 5])
+_QM_S = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_QM_F = np.array([-2.0, 2.0, 2.0, 2.0, -2.0, 2.0, 2.0, 2.0, -2.0])
+_QM_C = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+
 # LSQ parameter layout (12,): s_1..3, b_1..3, m_1..3, n_1..3 with c_i = (1 + s_i, m_i, n_i):
 # the coefficients of the design's linear model (to first order s = dk, m = alpha, n = beta).
 _S, _B, _M, _N = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
@@ -358,6 +366,89 @@ class LsqCalibrator:
         self.samples += 1
         if self._span >= self._max_span:
             self._propagate()
+
+    def add_gyros(self, t_ns: np.ndarray, readings: np.ndarray, dt_s: float) -> None:
+        """N gyro samples at once, (N,) ns and (N, 3) rad/s: the same as add_gyro on each row
+        in turn (to rounding), with the body rates, the small rotations and the accumulated
+        transition computed for the whole block.
+
+        Rows that meet a waiting star-tracker sample, and blocks with a non-finite or
+        out-of-order row, go through add_gyro; the covariance step every max_span_s splits
+        the block where add_gyro would take it.
+        """
+        t = np.asarray(t_ns, dtype=np.int64)
+        n, i = len(t), 0
+        while i < n and (self._t_ns is None or self._pending):
+            self.add_gyro(int(t[i]), readings[i], dt_s)
+            i += 1
+        if i == n:
+            return
+        t = t[i:]
+        y = np.array(readings[i:], dtype=float)
+        for j in self.excluded:
+            y[:, j] = self._ref_reading[j]
+        steps = np.empty_like(t)
+        steps[0] = int(t[0]) - self._t_ns
+        np.subtract(t[1:], t[:-1], out=steps[1:])
+        if steps.min() <= 0 or not np.isfinite(y).all():
+            for k in range(len(t)):
+                self.add_gyro(int(t[k]), readings[i + k], dt_s)
+            return
+        gaps = int(np.count_nonzero(steps > 1.5e9 * dt_s))
+        if gaps:
+            self.skipped["gyro_gap"] = self.skipped.get("gyro_gap", 0) + gaps
+        span = steps * 1e-9
+        gi = np.array(self._gi).reshape(3, 3)
+        d = y - np.array(self._b)
+        w = np.empty((len(t), 4))  # (span, w span): the accumulated row of each sample
+        w[:, 0] = span
+        # w_j = gi[j, 0] d0 + gi[j, 1] d1 + gi[j, 2] d2 for each row, in _step's order
+        np.multiply((gi[:, 0] * d[:, 0:1] + gi[:, 1] * d[:, 1:2] + gi[:, 2] * d[:, 2:3]),
+                    span[:, None], out=w[:, 1:])
+        pos, m = 0, len(t)
+        while pos < m:
+            total = np.cumsum(np.concatenate(([self._span], span[pos:])))[1:]
+            hit = np.flatnonzero(total >= self._max_span)
+            end = pos + (int(hit[0]) + 1 if hit.size else m - pos)
+            self._steps(w[pos:end], float(total[end - pos - 1]))
+            self.samples += end - pos
+            self._t_ns = int(t[end - 1])
+            pos = end
+            if hit.size:
+                self._propagate()
+
+    def _steps(self, w: np.ndarray, span_total: float) -> None:
+        """_step for each row (span, w0 span, w1 span, w2 span) in turn: the rotations'
+        running product, then their matrices and the transition sums for the block."""
+        rx, ry, rz = w[:, 1], w[:, 2], w[:, 3]
+        h2 = 0.25 * (rx * rx + ry * ry + rz * rz)
+        h = np.sqrt(h2)
+        moved = h2 != 0.0
+        s = np.divide(0.5 * np.sin(h), h, out=np.zeros_like(h), where=moved)
+        m = len(w)
+        e = np.empty((m, 4))  # exp(w span) of each row
+        np.multiply(s, rx, out=e[:, 0])
+        np.multiply(s, ry, out=e[:, 1])
+        np.multiply(s, rz, out=e[:, 2])
+        e[:, 3] = np.where(moved, np.cos(h), 1.0)
+        ax, ay, az, aw = self._dq
+        rows = []
+        for bx, by, bz, bw in e.tolist():  # qmul(dq, exp(w span)) in turn
+            ax, ay, az, aw = (aw * bx + ax * bw + ay * bz - az * by,
+                              aw * by - ax * bz + ay * bw + az * bx,
+                              aw * bz + ax * by - ay * bx + az * bw,
+                              aw * bw - ax * bx - ay * by - az * bz)
+            rows.append((ax, ay, az, aw))
+        dq = np.array(rows)
+        qq = (dq[:, :, None] * dq[:, None, :]).reshape(m, 16)  # products q_a q_b
+        # qmatrix of each running product: 1 - 2 (yy + zz), 2 (xy - zw), ... (exactly)
+        r = _QM_C + _QM_F * (qq[:, _QM_A] + _QM_S * qq[:, _QM_B])
+        terms = r[:, :, None] * w[:, None, :]
+        terms[0] += self._acc
+        self._acc[:] = np.cumsum(terms, axis=0)[-1]  # the sums in add_gyro's order
+        self._dq = [ax, ay, az, aw]
+        self._r_dq = tuple(r[-1].tolist())
+        self._span = span_total
 
     def add_star_tracker(self, t_ns: int, q: np.ndarray) -> None:
         """One star-tracker sample (x, y, z, w); zero or non-unit ones are skipped and counted."""

@@ -85,6 +85,7 @@ with a NaN sigma.
 """
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -142,6 +143,12 @@ class _Anchor:
     breaks: int  # broken steps up to this sample
     j_out: np.ndarray | None = None  # (3, 3) d(step out of it)/d eps (-J_l^-1), once known
     p: np.ndarray | None = None  # (3, 3) p_prev + this sample's interior term, once known
+
+    def __deepcopy__(self, memo: dict) -> _Anchor:
+        """A copy of the fields: the arrays are never changed in place, only replaced."""
+        new = copy.copy(self)
+        memo[id(self)] = new
+        return new
 
 
 @dataclass
@@ -262,6 +269,15 @@ class PaperCalibrator:
         self._t_last_anchor: int | None = None
         self.skipped: dict[str, int] = {}
         self.excluded: dict[int, int] = {}  # channel -> last gyro time with healthy data
+
+    def __deepcopy__(self, memo: dict) -> PaperCalibrator:
+        """A copy (the fault guard's); the gyro steps (tuples) and the finished records are
+        never changed once made, so the copy's lists share them."""
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        for k, v in self.__dict__.items():
+            new.__dict__[k] = list(v) if k in ("_u", "_records") else copy.deepcopy(v, memo)
+        return new
 
     def _skip(self, reason: str) -> None:
         self.skipped[reason] = self.skipped.get(reason, 0) + 1
@@ -385,9 +401,8 @@ class PaperCalibrator:
                         np.zeros((3, 3)), 0)
         else:
             r = np.array(qlog(qmul(qconj(prev.q), q)))
-            ux = sum(d[0] for d in self._u)
-            uy = sum(d[1] for d in self._u)
-            uz = sum(d[2] for d in self._u)
+            # Each component summed in turn from 0, as sum(d[i] for d in u) would.
+            ux, uy, uz = map(sum, zip(*self._u)) if self._u else (0, 0, 0)
             broken = math.sqrt(ux * ux + uy * uy + uz * uz) > MAX_STEP_RAD
             if t_ns - prev.t_ns > BRIDGE_NS:  # a gap: the gyro's coning over it
                 qg = [0.0, 0.0, 0.0, 1.0]
@@ -444,6 +459,41 @@ class PaperCalibrator:
         self._integrate(y, (t_ns - t_mark) * 1e-9)
         self._t_ns = t_ns
         self._n += 1
+
+    def add_gyros(self, t_ns: np.ndarray, readings: np.ndarray, dt_s: float) -> None:
+        """N gyro samples at once, (N,) ns and (N, 3) rad/s: the same as add_gyro on each row
+        in turn, with Theta and the gyro steps as cumulative sums over the block.
+
+        Rows that meet a waiting star-tracker sample, and blocks with a non-finite or
+        out-of-order row, go through add_gyro.
+        """
+        t = np.asarray(t_ns, dtype=np.int64)
+        n, i = len(t), 0
+        while i < n and (self._t_ns is None or self._pending):
+            self.add_gyro(int(t[i]), readings[i], dt_s)
+            i += 1
+        if i == n:
+            return
+        t = t[i:]
+        y = np.asarray(readings[i:], dtype=float)
+        steps = np.empty_like(t)
+        steps[0] = int(t[0]) - self._t_ns
+        np.subtract(t[1:], t[:-1], out=steps[1:])
+        if steps.min() <= 0 or not np.isfinite(y).all():
+            for k in range(len(t)):
+                self.add_gyro(int(t[k]), readings[i + k], dt_s)
+            return
+        f = steps * 1e-9
+        yf = y * f[:, None]
+        terms = np.concatenate((np.array([self._theta]), yf))
+        self._theta = np.cumsum(terms, axis=0)[-1].tolist()  # add_gyro's order of sums
+        m = self._map
+        y0, y1, y2 = y[:, 0], y[:, 1], y[:, 2]
+        self._u.extend(zip(((m[0][0] * y0 + m[0][1] * y1 + m[0][2] * y2) * f).tolist(),
+                           ((m[1][0] * y0 + m[1][1] * y1 + m[1][2] * y2) * f).tolist(),
+                           ((m[2][0] * y0 + m[2][1] * y1 + m[2][2] * y2) * f).tolist()))
+        self._t_ns = int(t[-1])
+        self._n += len(t)
 
     def add_star_tracker(self, t_ns: int, q: np.ndarray) -> None:
         """One star-tracker sample (x, y, z, w); zero or non-unit ones are skipped and counted."""

@@ -104,6 +104,60 @@ class SegmentDetector:
             elif mag < self.quiet_in:
                 self._open("hold", t0)
 
+    def _rates(self, readings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Body rates (N, 3) and their magnitudes (N,) of readings (N, 3), as add_gyro."""
+        y = np.asarray(readings, dtype=float)
+        (a, b, c), (d, e, f), (g, h, i) = self._m
+        x, yy, z = y[:, 0], y[:, 1], y[:, 2]
+        w = np.empty_like(y)
+        w[:, 0] = a * x + b * yy + c * z
+        w[:, 1] = d * x + e * yy + f * z
+        w[:, 2] = g * x + h * yy + i * z
+        w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
+        return w, np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+
+    def quiet_rows(self, t_ns: np.ndarray, readings: np.ndarray) -> int:
+        """How many leading rows of a block would open or close nothing (the state is not
+        changed)."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        _, mag = self._rates(readings)
+        if self._kind == "slew":
+            event = mag < self.slew_off
+        elif self._kind == "hold":
+            event = mag > self.quiet_out
+        elif self._st_ok:
+            event = (mag > self.slew_on) | (mag < self.quiet_in)
+        else:
+            event = np.zeros(len(t), bool)
+        if self._st_ok:
+            event |= t - self._t_st > self._gap_ns
+        hit = np.flatnonzero(event)
+        return int(hit[0]) if hit.size else len(t)
+
+    def add_gyros(self, t_ns: np.ndarray, readings: np.ndarray, dt_s: float) -> None:
+        """Rows (N,) ns, (N, 3) rad/s of add_gyro in turn: the rows between two openings or
+        closings as one block (a slew's angle by the same sums)."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        y = np.asarray(readings, dtype=float)
+        i = 0
+        while i < len(t):
+            k = i + self.quiet_rows(t[i:], y[i:])
+            if k > i:
+                self.take_quiet(t[i:k], y[i:k], dt_s)
+                i = k
+            if i < len(t):
+                self.add_gyro(int(t[i]), y[i], dt_s)
+                i += 1
+
+    def take_quiet(self, t_ns: np.ndarray, readings: np.ndarray, dt_s: float) -> None:
+        """add_gyro on rows that quiet_rows found to open or close nothing (from this
+        state): only a slew's angle grows."""
+        if self._kind == "slew":
+            w, _ = self._rates(readings)
+            terms = np.concatenate((self._angle[None, :], w * dt_s))
+            self._angle[:] = np.cumsum(terms, axis=0)[-1]
+        self._t_gyro = int(t_ns[-1])
+
     def _turn(self, w0: float, w1: float, w2: float, dt_s: float) -> None:
         a = self._angle
         a[0] += w0 * dt_s
