@@ -153,7 +153,8 @@ class GraphSession:
                 self.procs.append(NodeProcess(name, files[name], self.out / 'logs', env))
         os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID',
                                                 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                                'RMW_IMPLEMENTATION')})
+                                                'RMW_IMPLEMENTATION',
+                                                'FASTRTPS_DEFAULT_PROFILES_FILE')})
         rclpy.init(args=['--ros-args', '--disable-stdout-logs'])
         self._make_node()
 

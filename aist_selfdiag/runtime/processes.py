@@ -12,6 +12,8 @@ import time
 from pathlib import Path
 
 LOCK_DIR = Path(tempfile.gettempdir()) / 'aist_selfdiag-domains'
+# Writers' heartbeat 0.1 s (see the file); an environment's own profile is kept.
+LOCAL_DDS_PROFILE = Path(__file__).resolve().parent.parent / 'config' / 'dds' / 'local.xml'
 DOMAIN_IDS = range(1, 101)  # Fast DDS on Linux: 0..101 (port arithmetic); 0 left alone
 
 
@@ -40,6 +42,7 @@ class DomainLease:
         env['ROS_DOMAIN_ID'] = str(self.domain_id)
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         env.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+        env.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(LOCAL_DDS_PROFILE))
         env['PYTHONUNBUFFERED'] = '1'
         return env
 
