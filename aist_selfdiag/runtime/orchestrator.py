@@ -33,7 +33,12 @@ from aist_selfdiag.runtime.config import (
     num,
     write_params_file,
 )
-from aist_selfdiag.runtime.knowledge import PLANT_NODES, PROFILES, nominal_params
+from aist_selfdiag.runtime.knowledge import (
+    IDEAL_STATEMENT,
+    PLANT_NODES,
+    PROFILES,
+    nominal_params,
+)
 from aist_selfdiag.runtime.processes import DomainLease, NodeProcess, wait_all
 from aist_selfdiag.runtime.scenario import Scenario, load_scenario, resolve_axis
 from aist_selfdiag.runtime.stamps import from_msg
@@ -153,7 +158,8 @@ class GraphSession:
                 self.procs.append(NodeProcess(name, files[name], self.out / 'logs', env))
         os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID',
                                                 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                                'RMW_IMPLEMENTATION')})
+                                                'RMW_IMPLEMENTATION',
+                                                'FASTRTPS_DEFAULT_PROFILES_FILE')})
         rclpy.init(args=['--ros-args', '--disable-stdout-logs'])
         self._make_node()
 
@@ -331,6 +337,8 @@ class LiveRun:
         self.profile = (getattr(args, 'knowledge', None) or self.scenario.knowledge
                         or str(self.params['knowledge.profile']))
         self.truth = draw_truth(self.params, self.profile)
+        if self.profile == 'ideal':  # the on-board software is told the model is exact
+            self.params.update(IDEAL_STATEMENT)
         self.out = args.out or default_out()
         self.bag = self.out / 'bag'
         if self.bag.exists():
@@ -583,7 +591,10 @@ class ReplayRun:
         self.wrote_outputs = True
         for w in doc['warnings']:
             print(f'run_all.py: {warning_line(w)}', file=sys.stderr)
-        print(replay_table(doc, self.out))
+        try:
+            print(replay_table(doc, self.out))
+        except BrokenPipeError:  # the reader of the table has gone (| head): the file stands
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         if why:
             raise RunFailed(doc['message'])
 
