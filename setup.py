@@ -21,12 +21,13 @@ setup(
     packages=find_namespace_packages(
         include=[package_name, f"{package_name}.*"], exclude=["*.__pycache__"]
     ),
-    package_data={package_name: ["config/*.yaml", "scenarios/*.yaml"]},
+    package_data={package_name: ["config/*.yaml", "config/dds/*", "scenarios/*.yaml"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", sorted(glob(f"{package_name}/config/*.yaml"))),
+        (f"share/{package_name}/config/dds", sorted(glob(f"{package_name}/config/dds/*"))),
         (f"share/{package_name}/scenarios", sorted(glob(f"{package_name}/scenarios/*.yaml"))),
     ],
     # Runtime dependencies (rclpy, the message wheels, numpy, scipy, ...) are pinned in

@@ -24,7 +24,7 @@ from typing import Any, NoReturn
 
 from aist_selfdiag.onboard.nominal import nominal_fog
 from aist_selfdiag.plant.dispersions import draw_truth
-from aist_selfdiag.runtime import graph
+from aist_selfdiag.runtime import external, graph
 from aist_selfdiag.runtime.config import (
     DEG,
     ConfigError,
@@ -46,6 +46,8 @@ from aist_selfdiag.runtime.validation import validate_params
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 STARTUP_TIMEOUT_S = 60.0
+EXTERNAL_WAIT_S = 300.0  # default wait for nodes started elsewhere (--external-wait)
+GRAPH_POLL_S = 0.5  # how often the graph's node names are read (external nodes' liveness)
 
 
 class RunFailed(Exception):
@@ -94,6 +96,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                          'values; ideal: the on-board software knows the plant exactly')
     ap.add_argument('--single-process', action='store_true',
                     help='run every node in one process (same topics, bag and results)')
+    ap.add_argument('--external', default=None, metavar='NODE[,NODE...]',
+                    help='nodes started elsewhere (another host) with OUT/params.yaml: '
+                         'waited for instead of started; one that leaves the graph ends '
+                         'the run')
+    ap.add_argument('--external-wait', type=float, default=EXTERNAL_WAIT_S, metavar='S',
+                    help=f'how long to wait for the external nodes (default '
+                         f'{EXTERNAL_WAIT_S:g} s)')
+    ap.add_argument('--dds-profile', default=None, metavar='PROFILE',
+                    help='peers, tls or a Fast DDS XML file: transports and discovery for '
+                         'a graph across hosts (default: this host only)')
     ap.add_argument('--no-progress', action='store_true', help='no progress display')
     return ap.parse_args(argv)
 
@@ -102,15 +114,42 @@ def default_out() -> Path:
     return Path('runs') / datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')
 
 
+def external_nodes(spec: str | None, nodes: tuple[str, ...]) -> tuple[str, ...]:
+    """The nodes named by --external, checked against the run's nodes."""
+    names = tuple(dict.fromkeys(n.strip() for n in (spec or '').split(',') if n.strip()))
+    unknown = [n for n in names if n not in nodes]
+    if unknown:
+        raise ConfigError(f'--external: {unknown[0]} is not a node of this run '
+                          f'({", ".join(nodes)})')
+    return names
+
+
+def dds_profile(spec: str | None) -> Path | None:
+    """The --dds-profile file, checked against this environment (ConfigError)."""
+    if spec is None:
+        return None
+    path = external.resolve_profile(spec)
+    external.check_profile(path, {**os.environ, **external.dds_environment(path, os.environ)})
+    return path
+
+
 class GraphSession:
     """The processes of one run, the orchestrator's own ROS node, and the commands."""
 
     def __init__(self, params: dict[str, Any], out: Path, nodes: tuple[str, ...],
-                 single_process: bool = False):
+                 single_process: bool = False, external_names: tuple[str, ...] = (),
+                 profile: Path | None = None, external_wait_s: float = EXTERNAL_WAIT_S):
         self.params = params
         self.out = out
         self.nodes = nodes
         self.single_process = single_process
+        self.external = external_names  # started elsewhere: waited for and watched
+        self.watch = external.ExternalWatch(external_names)
+        self.external_wait_s = external_wait_s
+        self.profile = profile  # DDS profile of a graph across hosts (None: localhost)
+        self.server: external.DiscoveryServer | None = None
+        self.domain_id: int | None = None
+        self._graph_polled = 0.0
         self.procs: list[NodeProcess] = []
         self.reports: dict[str, dict[str, int]] = {}
         self.ready: set[str] = set()
@@ -150,15 +189,20 @@ class GraphSession:
                 files[n].append(truth_file)
             every.append(truth_file)
         env = lease.env()
-        if self.single_process:
+        self.domain_id = lease.domain_id
+        if self.profile is not None:
+            env.update(external.dds_environment(self.profile, env))
+            if external.serves_discovery(external.read_profile(self.profile), env):
+                self.server = external.DiscoveryServer(self.profile, self.out / 'logs', env)
+        local = tuple(n for n in self.nodes if n not in self.external)
+        if self.single_process and local:
             self.procs.append(NodeProcess('graph', every, self.out / 'logs', env,
-                                          composed=self.nodes))
-        else:
-            for name in self.nodes:
+                                          composed=local))
+        elif not self.single_process:
+            for name in local:
                 self.procs.append(NodeProcess(name, files[name], self.out / 'logs', env))
-        os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID',
-                                                'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                                                'RMW_IMPLEMENTATION')})
+        os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION',
+                                                *external.DDS_ENV_KEYS) if k in env})
         rclpy.init(args=['--ros-args', '--disable-stdout-logs'])
         self._make_node()
 
@@ -212,6 +256,9 @@ class GraphSession:
         self.executor.spin_once(timeout_sec=seconds)
         self.check_children()
         now = time.monotonic()
+        if self.external and now - self._graph_polled > GRAPH_POLL_S:
+            self._graph_polled = now
+            self.check_external()
         if now - self._rss_sampled > 1.0:
             self._rss_sampled = now
             for p in self.procs:
@@ -224,20 +271,59 @@ class GraphSession:
                 detail = p.last_error()
                 raise RunFailed(f'node {p.name} exited with code {code}'
                                 + (f': {detail}' if detail else ''))
+        if self.server is not None and not self.stopping:
+            code = self.server.poll()
+            if code is not None:
+                detail = self.server.last_error()
+                raise RunFailed(f'the discovery server exited with code {code}'
+                                + (f': {detail}' if detail else ''))
+
+    def check_external(self) -> None:
+        """An external node that has left the graph (or is on it twice) ends the run."""
+        if self.stopping or self.node is None:
+            return
+        problem = self.watch.update(n for n, _ in self.node.get_node_names_and_namespaces())
+        if problem:
+            raise RunFailed(problem)
 
     def wait_ready(self) -> None:
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        """Until every node has said it is ready. External nodes get --external-wait to
+        appear; the nodes started here get STARTUP_TIMEOUT_S from when they have."""
+        t0 = time.monotonic()
+        deadline = t0 + STARTUP_TIMEOUT_S
         wanted = set(self.nodes)
         n_plan = graph.expected_subscribers('/maneuver/plan', self.nodes) \
             if 'attitude_controller' in self.nodes else 0
+        if self.external:
+            self.announce_external()
         while not (wanted <= self.ready and self.plan_pub.get_subscription_count() >= n_plan):
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            waiting = [n for n in self.external if n not in self.ready]
+            if waiting:
+                if now - t0 > self.external_wait_s:
+                    raise RunFailed(f'external nodes not ready after '
+                                    f'{self.external_wait_s:g} s: {", ".join(waiting)}')
+                deadline = max(deadline, now + STARTUP_TIMEOUT_S)
+            elif now > deadline:
                 missing = sorted(wanted - self.ready) or ['orchestrator /maneuver/plan']
                 raise RunFailed(f'nodes not ready after {STARTUP_TIMEOUT_S:g} s: '
                                 + ', '.join(missing))
             self.spin(0.05)
         for p in self.procs:
             p.sample_start_cpu()
+
+    def announce_external(self) -> None:
+        """One line on stderr: what to start where (the run waits for it)."""
+        files = f'{self.out.resolve()}/params.yaml'
+        plant = [n for n in self.external if n in PLANT_NODES]
+        how = f'--ros-args --params-file {files}'
+        if plant:
+            how += f' (and --params-file {self.out.resolve()}/truth.yaml for ' \
+                   f'{", ".join(plant)})'
+        over = f', DDS profile {self.profile}' if self.profile else ''
+        print(f'run_all.py: waiting up to {self.external_wait_s:g} s for '
+              f'{", ".join(self.external)} on ROS_DOMAIN_ID {self.domain_id}{over}: start '
+              f'each with {how}', file=sys.stderr, flush=True)
 
     def command(self, command: str, t_end: float = 0.0) -> int:
         from aist_selfdiag_msgs.msg import SimCommand
@@ -291,6 +377,7 @@ class GraphSession:
         own = resource.getrusage(resource.RUSAGE_SELF)
         out = {p.name: {**(p.usage or {}), 'max_rss_mb': p.peak_rss_mb,
                         'params_files': [f.name for f in p.params_files]} for p in self.procs}
+        out.update({n: {'external': True} for n in self.external})
         for p in self.procs:
             if p.start_cpu_s is not None:
                 out[p.name]['start_cpu_s'] = p.start_cpu_s
@@ -312,6 +399,8 @@ class GraphSession:
         wait_all(self.procs, 10.0)
         for p in self.procs:
             p.stop()
+        if self.server is not None:
+            self.server.stop()
         if self.node is not None:
             import rclpy
 
@@ -343,7 +432,11 @@ class LiveRun:
         if self.bag.exists():
             raise ConfigError(f'output {self.bag} exists; choose another --out')
         self.session = GraphSession(self.params, self.out, graph.LIVE_NODES,
-                                    single_process=args.single_process)
+                                    single_process=args.single_process,
+                                    external_names=external_nodes(args.external,
+                                                                  graph.LIVE_NODES),
+                                    profile=dds_profile(args.dds_profile),
+                                    external_wait_s=args.external_wait)
         self.plans_sent = 0
         self.worst_channel: int | None = None
         self.verdicts: list[dict[str, Any]] = []
@@ -513,7 +606,11 @@ class ReplayRun:
         self.bag = None  # the player reads it again; the nodes fork from a small process
         self.out = args.out or default_out()
         self.session = GraphSession(self.params, self.out, graph.REPLAY_NODES,
-                                    single_process=args.single_process)
+                                    single_process=args.single_process,
+                                    external_names=external_nodes(args.external,
+                                                                  graph.REPLAY_NODES),
+                                    profile=dds_profile(args.dds_profile),
+                                    external_wait_s=args.external_wait)
         self.session.progress_node = 'calibrator'
         self.show_progress = not args.no_progress
 
