@@ -12,6 +12,9 @@ from glob import glob
 from setuptools import find_namespace_packages, setup
 
 package_name = "aist_selfdiag"
+# The graph's nodes (aist_selfdiag/runtime/entry.py has one function per node).
+NODES = ("dynamics", "fog", "star_tracker", "attitude_controller", "calibrator",
+         "noise_estimator", "recorder", "player")
 
 setup(
     name=package_name,
@@ -30,6 +33,13 @@ setup(
         (f"share/{package_name}/config/dds", sorted(glob(f"{package_name}/config/dds/*"))),
         (f"share/{package_name}/scenarios", sorted(glob(f"{package_name}/scenarios/*.yaml"))),
     ],
+    # One executable per node (the ament_python convention): `ros2 run aist_selfdiag NODE`
+    # (installed to lib/aist_selfdiag by setup.cfg; in the venv, .venv/bin/NODE).
+    entry_points={
+        "console_scripts": [
+            f"{node} = {package_name}.runtime.entry:{node}" for node in NODES
+        ],
+    },
     # Runtime dependencies (rclpy, the message wheels, numpy, scipy, ...) are pinned in
     # requirements.txt; the ROS wheels only ship egg-info stubs, so they are not repeated
     # here as install_requires.
