@@ -44,5 +44,12 @@
         </builtin>
       </rtps>
     </participant>
+    <!-- Writers' heartbeat 0.1 s, as in local.xml (this profile replaces it): a sample
+         dropped on a low-rate topic is resent at once instead of after up to 3 s. -->
+    <data_writer profile_name="aist_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
