@@ -21,6 +21,8 @@
         <transport_id>aist_tls</transport_id>
         <type>TCPv4</type>
         <listening_ports><port>0</port></listening_ports>
+        <!-- The lockstep is many small request/answer exchanges: no Nagle delay. -->
+        <enable_tcp_nodelay>true</enable_tcp_nodelay>
         <tls>
           <verify_file>${AIST_DDS_CERTS}/ca.crt</verify_file>
           <cert_chain_file>${AIST_DDS_CERTS}/host.crt</cert_chain_file>
@@ -41,6 +43,7 @@
         <transport_id>aist_tls_server</transport_id>
         <type>TCPv4</type>
         <listening_ports><port>42100</port></listening_ports>
+        <enable_tcp_nodelay>true</enable_tcp_nodelay>
         <tls>
           <verify_file>${AIST_DDS_CERTS}/ca.crt</verify_file>
           <cert_chain_file>${AIST_DDS_CERTS}/host.crt</cert_chain_file>
