@@ -13,6 +13,11 @@ ROOT = Path(__file__).resolve().parent.parent
 RUN_ALL = ROOT / 'scripts' / 'run_all.py'
 
 
+def pytest_configure(config) -> None:
+    config.addinivalue_line('markers', 'netns: starts hosts in network namespaces (root); '
+                                       'deselect with -m "not netns"')
+
+
 def run_all(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
     """scripts/run_all.py in a subprocess with the test's Python; output captured."""
     return subprocess.run([sys.executable, str(RUN_ALL), '--no-progress', *args],

@@ -1,0 +1,247 @@
+"""The graph across hosts, with network namespaces as the hosts (root needed, else skipped).
+
+Host a runs run_all.py (plant, FOG, star tracker, controller, recorder) with
+--external calibrator,noise_estimator; host b runs those two from the run's params.yaml
+with the installed entry points. Over the shipped peers profile the bag equals the one-host
+bag of the same seed, byte for byte per topic; a link taken down mid-run ends the run with
+exit 1 within the lockstep deadline, naming the lost nodes, the bag readable. Over the TLS
+profile a host c with a certificate of another CA neither receives the graph's topics nor
+gets a message into the bag.
+
+Each test starts one graph (plus probes), costs: see the report; marked ``netns``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import netns
+import pytest
+from rosbags.highlevel import AnyReader
+from test_determinism import bag_messages
+
+from aist_selfdiag.bag.types import typestore
+from aist_selfdiag.runtime.config import load_params, num
+from aist_selfdiag.runtime.external import dds_dir
+from aist_selfdiag.runtime.processes import DomainLease
+
+ROOT = netns.ROOT
+PY = str(netns.VENV_BIN / 'python')
+EXTERNAL = ('calibrator', 'noise_estimator')
+STRIP = ('ROS_', 'FASTRTPS_', 'FASTDDS_', 'AIST_DDS_', 'OPENSSL_CONF', 'RMW_',
+         '_ROS_WHEELS_BOOTSTRAP_COMPLETE')
+
+pytestmark = [pytest.mark.netns,
+              pytest.mark.skipif(bool(netns.available()), reason=netns.available() or 'ok')]
+
+
+def clean_env(**extra: str) -> dict[str, str]:
+    """This environment without any ROS or DDS setting, plus extra."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(STRIP)}
+    env.update(extra)
+    return env
+
+
+def free_domain() -> int:
+    """A ROS_DOMAIN_ID no other run holds now (released at once: the run takes it)."""
+    lease = DomainLease()
+    dom = lease.domain_id
+    lease.release()
+    return dom
+
+
+class Lab:
+    """A NetnsLab and every process started in it, all ended in teardown."""
+
+    def __init__(self, tmp: Path):
+        self.net = netns.NetnsLab()
+        self.tmp = tmp
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, host: netns.Host, argv: list[str], env: dict[str, str],
+              log: str) -> subprocess.Popen:
+        p = host.popen(argv, env, self.tmp / log)
+        self.procs.append(p)
+        return p
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            netns.stop(p)
+        self.net.close()
+
+
+@pytest.fixture
+def lab(tmp_path):
+    lab = Lab(tmp_path)
+    try:
+        yield lab
+    finally:
+        lab.close()
+
+
+def log_tail(path: Path, n: int = 5) -> str:
+    try:
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-n:])
+    except OSError:
+        return ''
+
+
+def start_split_run(lab: Lab, out: Path, run_args: list[str], env_a: dict[str, str],
+                    env_b: dict[str, str], wait_s: float = 120.0) -> tuple[subprocess.Popen,
+                                                                          int]:
+    """run_all.py on host a waiting for EXTERNAL; those two started on host b once the
+    run has written params.yaml. Returns the run's process and its domain id."""
+    a, b = lab.net.hosts['a'], lab.net.hosts['b']
+    dom = free_domain()
+    run = lab.start(a, [PY, 'scripts/run_all.py', '--no-progress', '--out', str(out),
+                        '--external', ','.join(EXTERNAL), '--external-wait', f'{wait_s:g}',
+                        '--domain-id', str(dom), *run_args], env_a, 'run_all.log')
+    deadline = time.monotonic() + wait_s
+    while not (out / 'params.yaml').exists():
+        assert run.poll() is None, log_tail(lab.tmp / 'run_all.log')
+        assert time.monotonic() < deadline, 'no params.yaml'
+        time.sleep(0.1)
+    for name in EXTERNAL:  # the console-script entry points (setup.py)
+        lab.start(b, [str(netns.VENV_BIN / name), '--ros-args', '--params-file',
+                      str(out / 'params.yaml')],
+                  {**env_b, 'ROS_DOMAIN_ID': str(dom)}, f'{name}.log')
+    return run, dom
+
+
+def peers_envs(lab: Lab) -> tuple[dict[str, str], dict[str, str]]:
+    """Host a's environment for run_all.py --dds-profile peers, and host b's for its
+    nodes (what environment_lines('peers') prints, with the other host's address)."""
+    a, b = lab.net.add_host('a'), lab.net.add_host('b')
+    env_a = clean_env(AIST_DDS_PEER=b.address)
+    env_b = clean_env(AIST_DDS_PEER=a.address, ROS_AUTOMATIC_DISCOVERY_RANGE='SYSTEM_DEFAULT',
+                      FASTRTPS_DEFAULT_PROFILES_FILE=str(dds_dir() / 'peers.xml'))
+    return env_a, env_b
+
+
+def test_graph_across_two_hosts_records_the_one_host_bag(quick_seed7, lab, tmp_path):
+    assert quick_seed7.proc.returncode == 0, quick_seed7.proc.stderr
+    env_a, env_b = peers_envs(lab)
+    out = tmp_path / 'split'
+    run, _ = start_split_run(lab, out, ['--scenario', 'quick', '--seed', '7',
+                                        '--dds-profile', 'peers'], env_a, env_b)
+    code = run.wait(600)
+    assert code == 0, log_tail(tmp_path / 'run_all.log')
+    report = json.loads((out / 'report.json').read_text())
+    assert all(report['processes'][n] == {'external': True} for n in EXTERNAL)
+    one_host = bag_messages(quick_seed7.bag)
+    split = bag_messages(out / 'bag')
+    assert set(split) == set(one_host)
+    for topic in one_host:
+        assert len(split[topic]) == len(one_host[topic]), topic
+        assert split[topic] == one_host[topic], topic
+
+
+def test_link_down_ends_the_run_naming_the_lost_nodes(quick_seed7, lab, tmp_path):
+    assert quick_seed7.proc.returncode == 0, quick_seed7.proc.stderr
+    deadline_s = num(load_params(), 'sim.lockstep_deadline_s')
+    env_a, env_b = peers_envs(lab)
+    out = tmp_path / 'cut'
+    run, _ = start_split_run(lab, out, ['--scenario', 'quick', '--seed', '7',
+                                        '--dds-profile', 'peers'], env_a, env_b)
+    # Mid-run: the recorder has written 1 MB (the whole bag is about 20 MB).
+    mcap = out / 'bag' / 'bag.mcap'
+    while not (mcap.exists() and mcap.stat().st_size > 1_000_000):
+        assert run.poll() is None, log_tail(tmp_path / 'run_all.log')
+        time.sleep(0.1)
+    t_cut = time.monotonic()
+    lab.net.cut('b')
+    code = run.wait(deadline_s + 60.0)
+    ended_after = time.monotonic() - t_cut
+    last = log_tail(tmp_path / 'run_all.log', 1)
+    assert code == 1, log_tail(tmp_path / 'run_all.log')
+    assert 'calibrator, noise_estimator lost' in last, last
+    assert ended_after < deadline_s, ended_after  # the run's own deadline, not a speed
+    # Readable, and each topic the one-host bag's first messages.
+    one_host = bag_messages(quick_seed7.bag)
+    cut = bag_messages(out / 'bag')
+    assert 0 < len(cut['/fog/imu']) < len(one_host['/fog/imu'])
+    assert cut['/fog/imu_calibrated'], 'nothing from host b before the cut'
+    for topic, msgs in cut.items():
+        assert msgs == one_host[topic][:len(msgs)], topic
+
+
+# --- TLS -----------------------------------------------------------------------------------
+HOLD = """name: hold
+description: the initial attitude held (a short run for the TLS test)
+duration_s: 120.0
+phases:
+  - {name: hold, start_s: 0.0, end_s: 120.0}
+"""
+
+
+def make_certs(out: Path, *args: str) -> None:
+    proc = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'make_certs.py'),
+                           '--out', str(out), *args], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_tls_graph_a_stranger_with_another_ca_neither_receives_nor_injects(lab, tmp_path):
+    certs, other = tmp_path / 'certs', tmp_path / 'other_ca'
+    make_certs(certs, 'a', 'b')
+    make_certs(other, '--ca-name', 'another CA', 'c')
+    a, b, c = (lab.net.add_host(n) for n in 'abc')
+    tls = dds_dir() / 'tls.xml'
+    # The stranger does not check the graph's certificates at all (verify_mode NONE, no
+    # OpenSSL settings): whether it gets in is up to the graph's side alone.
+    lax = tmp_path / 'lax.xml'
+    lax.write_text(tls.read_text().replace('VERIFY_PEER', 'VERIFY_NONE'))
+    assert lax.read_text() != tls.read_text()
+    no_ssl_conf = tmp_path / 'empty_openssl.cnf'
+    no_ssl_conf.write_text('# nothing\n')
+    joined = dict(AIST_DDS_SERVER=a.address, ROS_AUTOMATIC_DISCOVERY_RANGE='SYSTEM_DEFAULT',
+                  FASTRTPS_DEFAULT_PROFILES_FILE=str(tls))
+    env_a = clean_env(AIST_DDS_SERVER=a.address, AIST_DDS_CERTS=str(certs / 'a'))
+    env_b = clean_env(**joined, AIST_DDS_CERTS=str(certs / 'b'))
+    scenario = tmp_path / 'hold.yaml'
+    scenario.write_text(HOLD)
+    out = tmp_path / 'tls'
+    run, dom = start_split_run(lab, out, ['--scenario', str(scenario), '--seed', '3',
+                                          '--dds-profile', 'tls'], env_a, env_b)
+    # Probes: on a and b with their hosts' certificates (they must hear the graph and each
+    # other), on c with the other CA's, publishing /diagnostics too.
+    probe_env = {
+        'a': clean_env(**joined, AIST_DDS_CERTS=str(certs / 'a'),
+                       OPENSSL_CONF=str(dds_dir() / 'tls_openssl.cnf')),
+        'b': clean_env(**joined, AIST_DDS_CERTS=str(certs / 'b'),
+                       OPENSSL_CONF=str(dds_dir() / 'tls_openssl.cnf')),
+        'c': clean_env(**{**joined, 'FASTRTPS_DEFAULT_PROFILES_FILE': str(lax)},
+                       AIST_DDS_CERTS=str(other / 'c'), OPENSSL_CONF=str(no_ssl_conf)),
+    }
+    probes = {}
+    for name, host in (('c', c), ('a', a), ('b', b)):
+        argv = [PY, 'test/dds_probe.py', name, str(tmp_path / f'probe_{name}.json')]
+        probes[name] = lab.start(host, argv + (['--inject'] if name == 'c' else []),
+                                 {**probe_env[name], 'ROS_DOMAIN_ID': str(dom)},
+                                 f'probe_{name}.log')
+    code = run.wait(600)
+    assert code == 0, log_tail(tmp_path / 'run_all.log')
+    for p in probes.values():
+        netns.stop(p)
+    seen = {n: json.loads((tmp_path / f'probe_{n}.json').read_text()) for n in probes}
+    # The probes work: a and b hear the graph (b across the link) and each other.
+    for n in ('a', 'b'):
+        assert seen[n]['received']['/fog/imu'] > 0, (n, seen[n])
+        assert seen[n]['received']['/star_tracker/attitude'] > 0, (n, seen[n])
+        assert {'a', 'b'} <= set(seen[n]['hello_from']) and 'c' not in seen[n]['hello_from']
+    # The stranger published all along and heard nothing but itself.
+    assert seen['c']['published'] > 50, seen['c']
+    assert seen['c']['received'] == dict.fromkeys(seen['c']['received'], 0), seen['c']
+    assert seen['c']['hello_from'] == ['c'], seen['c']
+    # Nothing of it in the bag (the run's exit 0 also says the recorder recorded exactly
+    # what the graph's nodes published).
+    with AnyReader([out / 'bag'], default_typestore=typestore()) as reader:
+        conns = [x for x in reader.connections if x.topic == '/diagnostics']
+        ids = {s.hardware_id for x, _, raw in reader.messages(connections=conns)
+               for s in reader.deserialize(raw, x.msgtype).status}
+    assert ids and 'c' not in ids, ids
