@@ -89,3 +89,21 @@ def test_external_names_are_nodes_of_the_run():
     assert external_nodes(None, LIVE_NODES) == ()
     with pytest.raises(ConfigError, match='calibrater is not a node'):
         external_nodes('calibrater', LIVE_NODES)
+
+
+def test_node_entry_points_prepare_the_dds_environment(tmp_path):
+    from aist_selfdiag.runtime.entry import prepare_environment
+
+    env: dict[str, str] = {}
+    prepare_environment(env)  # no profile named: the local one, as run_all.py's children
+    assert env == {'FASTRTPS_DEFAULT_PROFILES_FILE': str(LOCAL_DDS_PROFILE)}
+    tls = str(external.resolve_profile('tls'))
+    env = {'FASTRTPS_DEFAULT_PROFILES_FILE': tls, 'AIST_DDS_SERVER': '127.0.0.1',
+           'AIST_DDS_CERTS': str(tmp_path)}
+    with pytest.raises(ConfigError, match='cannot be read'):
+        prepare_environment(env)
+    assert Path(env['OPENSSL_CONF']).name == external.OPENSSL_CONF_FILE
+    for name in ('ca.crt', 'host.crt', 'host.key'):
+        (tmp_path / name).write_text('x')
+    prepare_environment(env)
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == tls

@@ -4,7 +4,9 @@ Each starts one node as ``python -m aist_selfdiag.nodes.NODE`` does, after a loo
 DDS profile the environment names (FASTRTPS_DEFAULT_PROFILES_FILE): a TLS profile whose
 certificate files cannot be read would make Fast DDS fall back to plain TCP, so the node
 refuses to start (one line, exit 2); when the profile uses TLS and OPENSSL_CONF is unset,
-the shipped tls_openssl.cnf is used (peers must present a certificate of the CA).
+the shipped tls_openssl.cnf is used (peers must present a certificate of the CA). When the
+environment names no profile, the node loads local.xml as run_all.py's children do
+(writers' heartbeat 0.1 s).
 """
 
 from __future__ import annotations
@@ -21,12 +23,15 @@ NODES = ('dynamics', 'fog', 'star_tracker', 'attitude_controller', 'calibrator',
 
 
 def prepare_environment(env: dict | None = None) -> None:
-    """Checks the DDS profile in the environment (ConfigError); sets OPENSSL_CONF for TLS."""
+    """Checks the DDS profile in the environment (ConfigError); sets OPENSSL_CONF for TLS,
+    the local profile when none is named."""
     from aist_selfdiag.runtime import external
+    from aist_selfdiag.runtime.processes import LOCAL_DDS_PROFILE
 
     env = os.environ if env is None else env
     name = env.get('FASTRTPS_DEFAULT_PROFILES_FILE')
     if not name:
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(LOCAL_DDS_PROFILE)
         return
     path = Path(name)
     prof = external.read_profile(path)
