@@ -2,7 +2,8 @@
 # everything else comes from PyPI wheels into .venv (DESIGN.md section 1).
 #
 #   make            same as `make venv`
-#   make venv       create .venv, install requirements.txt and the project, build msg_defs
+#   make venv       create .venv, install requirements.txt and the project, build msg_defs,
+#                   colcon (requirements-colcon.txt) into .venv/colcon with .venv/bin/colcon
 #   make run        the paper scenario (ARGS="--seed 3 --out runs/x" to pass options)
 #   make test       the whole test suite (what .ci/run calls); PYTEST_ARGS=... to add flags
 #   make lint       ruff check
@@ -27,6 +28,7 @@ unexport _ROS_WHEELS_BOOTSTRAP_COMPLETE
 REQ_STAMP  := $(VENV)/.stamp-requirements
 PROJ_STAMP := $(VENV)/.stamp-project
 MSGS_STAMP := $(VENV)/.stamp-interfaces
+COLCON_STAMP := $(VENV)/.stamp-colcon
 
 # The folders too: their mtime changes when an interface file is added or removed.
 MSG_SRCS := $(wildcard msg_defs/msg msg_defs/srv msg_defs/msg/*.msg msg_defs/srv/*.srv) \
@@ -35,7 +37,7 @@ MSG_SRCS := $(wildcard msg_defs/msg msg_defs/srv msg_defs/msg/*.msg msg_defs/srv
 .DEFAULT_GOAL := venv
 .PHONY: venv run test lint bench clean
 
-venv: $(REQ_STAMP) $(PROJ_STAMP) $(MSGS_STAMP)
+venv: $(REQ_STAMP) $(PROJ_STAMP) $(MSGS_STAMP) $(COLCON_STAMP)
 
 $(PY):
 	$(PYTHON3) -m venv $(VENV)
@@ -50,7 +52,8 @@ $(REQ_STAMP): requirements.txt | $(PY)
 # setuptools' editable wheels silently drop data_files (ament index marker, package.xml,
 # share/aist_selfdiag/{config,scenarios}), so those are installed into the venv prefix
 # separately; they are copies, refreshed here when a YAML file changes.
-DATA_SRCS := $(wildcard aist_selfdiag/config/*.yaml aist_selfdiag/scenarios/*.yaml)
+DATA_SRCS := $(wildcard aist_selfdiag/config/*.yaml aist_selfdiag/config/dds/* \
+                         aist_selfdiag/scenarios/*.yaml)
 $(PROJ_STAMP): setup.py setup.cfg package.xml resource/aist_selfdiag $(DATA_SRCS) Makefile $(REQ_STAMP)
 	PYTHONWARNINGS=ignore $(PIP) install --quiet --no-deps --no-build-isolation -e .
 	PYTHONWARNINGS=ignore $(PY) setup.py --quiet install_data --install-dir "$(CURDIR)/$(VENV)"
@@ -58,6 +61,13 @@ $(PROJ_STAMP): setup.py setup.cfg package.xml resource/aist_selfdiag $(DATA_SRCS
 
 $(MSGS_STAMP): $(MSG_SRCS) scripts/build_interfaces.py $(REQ_STAMP)
 	$(PY) scripts/build_interfaces.py
+	@touch $@
+
+# colcon apart from the project's packages, without its dependencies (see the file).
+$(COLCON_STAMP): requirements-colcon.txt scripts/venv_colcon.sh $(REQ_STAMP)
+	rm -rf $(VENV)/colcon
+	$(PIP) install --quiet --no-deps --target $(VENV)/colcon -r requirements-colcon.txt
+	install -m 755 scripts/venv_colcon.sh $(VENV)/bin/colcon
 	@touch $@
 
 run: venv

@@ -16,6 +16,7 @@ RUN_ALL = ROOT / 'scripts' / 'run_all.py'
 def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'netns: starts hosts in network namespaces (root); '
                                        'deselect with -m "not netns"')
+    config.addinivalue_line('markers', 'colcon: builds a ROS workspace with colcon')
 
 
 def run_all(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
