@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import netns
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -42,3 +43,22 @@ def quick_seed7(tmp_path_factory) -> RunResult:
     out = tmp_path_factory.mktemp('quick7') / 'run'
     proc = run_all('--scenario', 'quick', '--seed', '7', '--out', str(out))
     return RunResult(proc, out)
+
+
+@pytest.fixture(scope='session')
+def quick_seed7_again(tmp_path_factory) -> RunResult:
+    """The quick scenario, seed 7, a second time: across two hosts (network namespaces;
+    the calibrator and the noise estimator on the other host, over the peers profile)
+    where this machine allows it (root), else on one host. ``split`` says which. One run
+    serves the determinism test and the test across hosts: both need its bag to equal
+    quick_seed7's."""
+    tmp = tmp_path_factory.mktemp('quick7_again')
+    out = tmp / 'run'
+    if netns.available():
+        result = RunResult(run_all('--scenario', 'quick', '--seed', '7', '--out', str(out)),
+                           out)
+        result.split = False
+    else:
+        result = RunResult(netns.split_quick_seed7(tmp, out), out)
+        result.split = True
+    return result

@@ -14,11 +14,17 @@ import os
 import random
 import shutil
 import subprocess
+import time
 from collections.abc import Sequence
+from functools import lru_cache
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV_BIN = ROOT / '.venv' / 'bin'
+PY = str(VENV_BIN / 'python')
+EXTERNAL = ('calibrator', 'noise_estimator')  # on host b; the rest of the graph on a
+STRIP = ('ROS_', 'FASTRTPS_', 'FASTDDS_', 'AIST_DDS_', 'OPENSSL_CONF', 'RMW_',
+         '_ROS_WHEELS_BOOTSTRAP_COMPLETE')
 
 
 def ip(*args: str, ns: str | None = None, check: bool = True) -> subprocess.CompletedProcess:
@@ -26,6 +32,7 @@ def ip(*args: str, ns: str | None = None, check: bool = True) -> subprocess.Comp
     return subprocess.run(cmd, capture_output=True, text=True, check=check, timeout=30)
 
 
+@lru_cache(maxsize=1)
 def available() -> str:
     """'' when namespaces can be made here, else why not."""
     if os.geteuid() != 0:
@@ -136,3 +143,98 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
     if log is not None:
         log.close()
     return proc.poll()
+
+
+# --- a run split over two hosts ------------------------------------------------------------
+def clean_env(**extra: str) -> dict[str, str]:
+    """This environment without any ROS or DDS setting, plus extra."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith(STRIP)}
+    env.update(extra)
+    return env
+
+
+def free_domain() -> int:
+    """A ROS_DOMAIN_ID no other run holds now (released at once: the run takes it)."""
+    from aist_selfdiag.runtime.processes import DomainLease
+
+    lease = DomainLease()
+    dom = lease.domain_id
+    lease.release()
+    return dom
+
+
+def log_tail(path: Path, n: int = 5) -> str:
+    try:
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-n:])
+    except OSError:
+        return ''
+
+
+class Lab:
+    """A NetnsLab and every process started in it, all ended by close()."""
+
+    def __init__(self, tmp: Path):
+        self.net = NetnsLab()
+        self.tmp = tmp
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, host: Host, argv: list[str], env: dict[str, str],
+              log: str) -> subprocess.Popen:
+        p = host.popen(argv, env, self.tmp / log)
+        self.procs.append(p)
+        return p
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            stop(p)
+        self.net.close()
+
+    def peers_envs(self) -> tuple[dict[str, str], dict[str, str]]:
+        """Hosts a and b; a's environment for run_all.py --dds-profile peers and b's for
+        its nodes (what `external env peers` prints, with the other host's address)."""
+        from aist_selfdiag.runtime.external import dds_dir
+
+        a, b = self.net.add_host('a'), self.net.add_host('b')
+        env_a = clean_env(AIST_DDS_PEER=b.address)
+        env_b = clean_env(AIST_DDS_PEER=a.address,
+                          ROS_AUTOMATIC_DISCOVERY_RANGE='SYSTEM_DEFAULT',
+                          FASTRTPS_DEFAULT_PROFILES_FILE=str(dds_dir() / 'peers.xml'))
+        return env_a, env_b
+
+    def split_run(self, out: Path, run_args: list[str], env_a: dict[str, str],
+                  env_b: dict[str, str], wait_s: float = 120.0) -> tuple[subprocess.Popen,
+                                                                         int]:
+        """run_all.py on host a waiting for EXTERNAL, those started on host b (the
+        console-script entry points) once the run has written params.yaml. Returns the
+        run's process (output in run_all.log) and its domain id."""
+        a, b = self.net.hosts['a'], self.net.hosts['b']
+        dom = free_domain()
+        run = self.start(a, [PY, 'scripts/run_all.py', '--no-progress', '--out', str(out),
+                             '--external', ','.join(EXTERNAL), '--external-wait',
+                             f'{wait_s:g}', '--domain-id', str(dom), *run_args], env_a,
+                         'run_all.log')
+        deadline = time.monotonic() + wait_s
+        while not (out / 'params.yaml').exists():
+            if run.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError('no params.yaml: ' + log_tail(self.tmp / 'run_all.log'))
+            time.sleep(0.1)
+        for name in EXTERNAL:
+            self.start(b, [str(VENV_BIN / name), '--ros-args', '--params-file',
+                           str(out / 'params.yaml')],
+                       {**env_b, 'ROS_DOMAIN_ID': str(dom)}, f'{name}.log')
+        return run, dom
+
+
+def split_quick_seed7(tmp: Path, out: Path) -> subprocess.CompletedProcess:
+    """The quick scenario, seed 7, across hosts a and b over peers.xml, to the end; its
+    exit code and run_all.py's output (stderr), as run_all() gives them."""
+    lab = Lab(tmp)
+    try:
+        env_a, env_b = lab.peers_envs()
+        run, _ = lab.split_run(out, ['--scenario', 'quick', '--seed', '7',
+                                     '--dds-profile', 'peers'], env_a, env_b)
+        code = run.wait(600)
+    finally:
+        lab.close()
+    text = (tmp / 'run_all.log').read_text(errors='replace')
+    return subprocess.CompletedProcess(run.args, code, '', text)

@@ -8,13 +8,13 @@ exit 1 within the lockstep deadline, naming the lost nodes, the bag readable. Ov
 profile a host c with a certificate of another CA neither receives the graph's topics nor
 gets a message into the bag.
 
-Each test starts one graph (plus probes), costs: see the report; marked ``netns``.
+Marked ``netns``. The run across hosts whose bag is compared is conftest's
+quick_seed7_again, which the determinism test uses too (one run for both).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -28,113 +28,34 @@ from test_determinism import bag_messages
 from aist_selfdiag.bag.types import typestore
 from aist_selfdiag.runtime.config import load_params, num
 from aist_selfdiag.runtime.external import dds_dir
-from aist_selfdiag.runtime.processes import DomainLease
 
 ROOT = netns.ROOT
-PY = str(netns.VENV_BIN / 'python')
-EXTERNAL = ('calibrator', 'noise_estimator')
-STRIP = ('ROS_', 'FASTRTPS_', 'FASTDDS_', 'AIST_DDS_', 'OPENSSL_CONF', 'RMW_',
-         '_ROS_WHEELS_BOOTSTRAP_COMPLETE')
+PY = netns.PY
+EXTERNAL = netns.EXTERNAL
+clean_env, log_tail = netns.clean_env, netns.log_tail
 
 pytestmark = [pytest.mark.netns,
               pytest.mark.skipif(bool(netns.available()), reason=netns.available() or 'ok')]
 
 
-def clean_env(**extra: str) -> dict[str, str]:
-    """This environment without any ROS or DDS setting, plus extra."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith(STRIP)}
-    env.update(extra)
-    return env
-
-
-def free_domain() -> int:
-    """A ROS_DOMAIN_ID no other run holds now (released at once: the run takes it)."""
-    lease = DomainLease()
-    dom = lease.domain_id
-    lease.release()
-    return dom
-
-
-class Lab:
-    """A NetnsLab and every process started in it, all ended in teardown."""
-
-    def __init__(self, tmp: Path):
-        self.net = netns.NetnsLab()
-        self.tmp = tmp
-        self.procs: list[subprocess.Popen] = []
-
-    def start(self, host: netns.Host, argv: list[str], env: dict[str, str],
-              log: str) -> subprocess.Popen:
-        p = host.popen(argv, env, self.tmp / log)
-        self.procs.append(p)
-        return p
-
-    def close(self) -> None:
-        for p in reversed(self.procs):
-            netns.stop(p)
-        self.net.close()
-
-
 @pytest.fixture
 def lab(tmp_path):
-    lab = Lab(tmp_path)
+    lab = netns.Lab(tmp_path)
     try:
         yield lab
     finally:
         lab.close()
 
 
-def log_tail(path: Path, n: int = 5) -> str:
-    try:
-        return '\n'.join(path.read_text(errors='replace').splitlines()[-n:])
-    except OSError:
-        return ''
-
-
-def start_split_run(lab: Lab, out: Path, run_args: list[str], env_a: dict[str, str],
-                    env_b: dict[str, str], wait_s: float = 120.0) -> tuple[subprocess.Popen,
-                                                                          int]:
-    """run_all.py on host a waiting for EXTERNAL; those two started on host b once the
-    run has written params.yaml. Returns the run's process and its domain id."""
-    a, b = lab.net.hosts['a'], lab.net.hosts['b']
-    dom = free_domain()
-    run = lab.start(a, [PY, 'scripts/run_all.py', '--no-progress', '--out', str(out),
-                        '--external', ','.join(EXTERNAL), '--external-wait', f'{wait_s:g}',
-                        '--domain-id', str(dom), *run_args], env_a, 'run_all.log')
-    deadline = time.monotonic() + wait_s
-    while not (out / 'params.yaml').exists():
-        assert run.poll() is None, log_tail(lab.tmp / 'run_all.log')
-        assert time.monotonic() < deadline, 'no params.yaml'
-        time.sleep(0.1)
-    for name in EXTERNAL:  # the console-script entry points (setup.py)
-        lab.start(b, [str(netns.VENV_BIN / name), '--ros-args', '--params-file',
-                      str(out / 'params.yaml')],
-                  {**env_b, 'ROS_DOMAIN_ID': str(dom)}, f'{name}.log')
-    return run, dom
-
-
-def peers_envs(lab: Lab) -> tuple[dict[str, str], dict[str, str]]:
-    """Host a's environment for run_all.py --dds-profile peers, and host b's for its
-    nodes (what environment_lines('peers') prints, with the other host's address)."""
-    a, b = lab.net.add_host('a'), lab.net.add_host('b')
-    env_a = clean_env(AIST_DDS_PEER=b.address)
-    env_b = clean_env(AIST_DDS_PEER=a.address, ROS_AUTOMATIC_DISCOVERY_RANGE='SYSTEM_DEFAULT',
-                      FASTRTPS_DEFAULT_PROFILES_FILE=str(dds_dir() / 'peers.xml'))
-    return env_a, env_b
-
-
-def test_graph_across_two_hosts_records_the_one_host_bag(quick_seed7, lab, tmp_path):
+def test_graph_across_two_hosts_records_the_one_host_bag(quick_seed7, quick_seed7_again):
+    """quick_seed7_again ran across hosts a and b (conftest: the same run serves the
+    determinism test)."""
     assert quick_seed7.proc.returncode == 0, quick_seed7.proc.stderr
-    env_a, env_b = peers_envs(lab)
-    out = tmp_path / 'split'
-    run, _ = start_split_run(lab, out, ['--scenario', 'quick', '--seed', '7',
-                                        '--dds-profile', 'peers'], env_a, env_b)
-    code = run.wait(600)
-    assert code == 0, log_tail(tmp_path / 'run_all.log')
-    report = json.loads((out / 'report.json').read_text())
-    assert all(report['processes'][n] == {'external': True} for n in EXTERNAL)
+    again = quick_seed7_again
+    assert again.split and again.proc.returncode == 0, again.proc.stderr[-2000:]
+    assert all(again.report['processes'][n] == {'external': True} for n in EXTERNAL)
     one_host = bag_messages(quick_seed7.bag)
-    split = bag_messages(out / 'bag')
+    split = bag_messages(again.bag)
     assert set(split) == set(one_host)
     for topic in one_host:
         assert len(split[topic]) == len(one_host[topic]), topic
@@ -144,10 +65,10 @@ def test_graph_across_two_hosts_records_the_one_host_bag(quick_seed7, lab, tmp_p
 def test_link_down_ends_the_run_naming_the_lost_nodes(quick_seed7, lab, tmp_path):
     assert quick_seed7.proc.returncode == 0, quick_seed7.proc.stderr
     deadline_s = num(load_params(), 'sim.lockstep_deadline_s')
-    env_a, env_b = peers_envs(lab)
+    env_a, env_b = lab.peers_envs()
     out = tmp_path / 'cut'
-    run, _ = start_split_run(lab, out, ['--scenario', 'quick', '--seed', '7',
-                                        '--dds-profile', 'peers'], env_a, env_b)
+    run, _ = lab.split_run(out, ['--scenario', 'quick', '--seed', '7',
+                                 '--dds-profile', 'peers'], env_a, env_b)
     # Mid-run: the recorder has written 1 MB (the whole bag is about 20 MB).
     mcap = out / 'bag' / 'bag.mcap'
     while not (mcap.exists() and mcap.stat().st_size > 1_000_000):
@@ -173,9 +94,9 @@ def test_link_down_ends_the_run_naming_the_lost_nodes(quick_seed7, lab, tmp_path
 # --- TLS -----------------------------------------------------------------------------------
 HOLD = """name: hold
 description: the initial attitude held (a short run for the TLS test)
-duration_s: 120.0
+duration_s: 60.0
 phases:
-  - {name: hold, start_s: 0.0, end_s: 120.0}
+  - {name: hold, start_s: 0.0, end_s: 60.0}
 """
 
 
@@ -206,8 +127,8 @@ def test_tls_graph_a_stranger_with_another_ca_neither_receives_nor_injects(lab, 
     scenario = tmp_path / 'hold.yaml'
     scenario.write_text(HOLD)
     out = tmp_path / 'tls'
-    run, dom = start_split_run(lab, out, ['--scenario', str(scenario), '--seed', '3',
-                                          '--dds-profile', 'tls'], env_a, env_b)
+    run, dom = lab.split_run(out, ['--scenario', str(scenario), '--seed', '3',
+                                   '--dds-profile', 'tls'], env_a, env_b)
     # Probes: on a and b with their hosts' certificates (they must hear the graph and each
     # other), on c with the other CA's, publishing /diagnostics too.
     probe_env = {

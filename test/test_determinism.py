@@ -18,14 +18,13 @@ def bag_messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
     return out
 
 
-def test_same_seed_same_bag_other_seed_other_noise(quick_seed7, tmp_path):
+def test_same_seed_same_bag_other_seed_other_noise(quick_seed7, quick_seed7_again, tmp_path):
     assert quick_seed7.proc.returncode == 0, quick_seed7.proc.stderr
-    again = run_all('--scenario', 'quick', '--seed', '7', '--out', str(tmp_path / 'again'))
-    assert again.returncode == 0, again.stderr
+    assert quick_seed7_again.proc.returncode == 0, quick_seed7_again.proc.stderr
     other = run_all('--scenario', 'quick', '--seed', '8', '--out', str(tmp_path / 'other'))
     assert other.returncode == 0, other.stderr
     a = bag_messages(quick_seed7.bag)
-    b = bag_messages(tmp_path / 'again' / 'bag')
+    b = bag_messages(quick_seed7_again.bag)  # run again (across two hosts where possible)
     c = bag_messages(tmp_path / 'other' / 'bag')
     assert set(a) == set(b)
     for topic in a:
