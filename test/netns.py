@@ -3,9 +3,9 @@
 Each ``Host`` is a network namespace of its own with loopback up; ``NetnsLab`` joins its
 hosts by veth pairs to a bridge in one more namespace (the "switch"), on a private /24
 picked from 10.213.0.0/16 that no interface of this machine uses. Everything is created
-under names with this process's PID and removed by ``close()`` (namespaces, and with them
-their interfaces), also after a failed test. No traffic leaves the namespaces: they have
-no route to the outside.
+under names with this process's PID (and a count) and removed by ``close()``
+(namespaces, and with them their interfaces), also after a failed test. No traffic
+leaves the namespaces: they have no route to the outside.
 """
 
 from __future__ import annotations
@@ -80,8 +80,11 @@ class Host:
 class NetnsLab:
     """Hosts in namespaces of their own, on one switched link that can be cut per host."""
 
+    made = 0  # labs made by this process (their names differ)
+
     def __init__(self) -> None:
-        self.tag = f'aist{os.getpid() % 100000}'
+        NetnsLab.made += 1
+        self.tag = f'aist{os.getpid() % 100000}n{NetnsLab.made}'
         self.switch = f'{self.tag}sw'
         self.namespaces: list[str] = []
         self.subnet = _free_subnet()
