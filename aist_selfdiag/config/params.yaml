@@ -66,6 +66,9 @@
     star_tracker.sigma_cross_arcsec: 5.0      # [datasheet-class] 1-sigma across boresight
     star_tracker.sigma_about_arcsec: 30.0     # [datasheet-class] 1-sigma about boresight
     star_tracker.max_rate_deg_s: 2.0          # no valid output above this rate
+    star_tracker.latency_s: 0.040             # [datasheet-class] stamp minus exposure mid-time
+    star_tracker.noise_rate_scale_deg_s: 1.0  # [datasheet-class] noise law: sigma(w) =
+                                              # sigma_0 sqrt(1 + (|w| / this)^2); 0: constant
 
     # --- attitude controller -----------------------------------------------------------
     controller.natural_frequency_rad_s: 0.1   # [assumed] closed-loop bandwidth
@@ -140,6 +143,8 @@
     # alpha_1, beta_1, alpha_2, beta_2, alpha_3, beta_3, rad (1-3 mrad) [assumed]
     plant.fog.misalignment_rad: [1.0e-3, -1.5e-3, 2.0e-3, 1.0e-3, -2.5e-3, 3.0e-3]
     plant.fog.bias_deg_h: [2.0, -3.0, 4.0]                     # [datasheet-class] 2-4 deg/h
+    # (k+ - k-) / 2 per FOG: scale factors 100, 80, 120 ppm apart for the two senses [assumed]
+    plant.fog.asymmetric_scale_factor: [5.0e-5, -4.0e-5, 6.0e-5]
     # Wheels (realistic profile): friction opposing the wheel's spin, and the reported
     # momentum from wheel-speed sensing (noise, quantisation) [assumed]
     plant.wheels.friction_coulomb_nm: 2.0e-4        # N m, Coulomb part (smoothed near zero)
@@ -167,3 +172,4 @@
     dispersion.fog_arw_rel: 0.2                    # 1-sigma relative, ARW off the datasheet
     dispersion.fog_bias_instability_rel: 0.2       # 1-sigma relative, off the datasheet
     dispersion.star_tracker_noise_rel: 0.2         # 1-sigma relative, both noise terms
+    dispersion.star_tracker_latency_s: 0.005       # 1-sigma, s, around star_tracker.latency_s

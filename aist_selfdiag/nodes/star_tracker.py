@@ -1,5 +1,9 @@
 """star_tracker: body attitude with small-rotation noise at the star tracker's rate.
 
+A sample stamped t shows the attitude at its exposure's mid-time, t minus the star
+tracker's latency (interpolated between the last two true attitudes), with a noise that
+grows with the body rate (plant.star_tracker).
+
 It measures each /truth/attitude sample (published at the tracker's rate). A sample with no
 valid solution (body rate, from the last two attitudes, above the tracker's limit) is still
 published, with the quaternion set to all zeros, so downstream nodes know the sample exists
@@ -15,7 +19,7 @@ from geometry_msgs.msg import QuaternionStamped
 from scipy.spatial.transform import Rotation
 
 from aist_selfdiag.plant.faults import PARAM, StarTrackerFaults, from_param
-from aist_selfdiag.plant.star_tracker import StarTrackerModel
+from aist_selfdiag.plant.star_tracker import StarTrackerModel, exposure_attitude
 from aist_selfdiag.plant.truth import star_tracker_truth
 from aist_selfdiag.runtime import wire
 from aist_selfdiag.runtime.config import RandomStream, Timing, seed_sequence
@@ -51,7 +55,9 @@ class StarTrackerNode(SimNode):
         else:
             omega = (Rotation.from_quat(prev).inv() * Rotation.from_quat(q_true)).as_rotvec()
             omega /= self.timing.st_ns / 1e9
-        meas = self.model.measure(q_true, omega)
+        q_exposure = exposure_attitude(prev, q_true, self.timing.st_ns / 1e9,
+                                       self.model.params.latency_s)
+        meas = self.model.measure(q_exposure, omega)
         t = from_msg(truth.header.stamp)
         if self.faults.dropout(t):
             meas = None

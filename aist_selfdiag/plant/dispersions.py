@@ -12,10 +12,14 @@
   dispersion.cp_offset_m) for drag and solar pressure, with the plant.disturbances.* areas;
 - instrument noise off the datasheet: ARW and bias instability per FOG and the star
   tracker's two noise terms, each times a lognormal factor exp(sigma z) (sigma the
-  dispersion.*_rel value, about +-20 % 1-sigma).
+  dispersion.*_rel value, about +-20 % 1-sigma);
+- the star tracker's latency (stamp minus exposure mid-time) around its datasheet value,
+  dispersion.star_tracker_latency_s 1-sigma, and its noise growing with the body rate by
+  the datasheet's law; the FOGs' asymmetric scale factors plant.fog.asymmetric_scale_factor.
 ``ideal``: the paper's own simulation, the plant is the nominal model: design inertia,
 perfect wheels and momentum report, no disturbance but the gravity gradient (which the
-flight software models), the datasheet noise.
+flight software models), the datasheet noise, no star-tracker latency nor rate-dependent
+noise, symmetric scale factors.
 In both, the FOG errors to calibrate are plant.fog.* and the initial state plant.spacecraft.*.
 
 draw_truth returns the flat truth.* names the plant nodes read (plant.truth).
@@ -99,6 +103,9 @@ def draw_truth(p: dict[str, Any], profile: str | None = None) -> dict[str, Any]:
             'truth.fog.bias_instability_deg_h': bi,
             'truth.star_tracker.sigma_cross_arcsec': st_cross,
             'truth.star_tracker.sigma_about_arcsec': st_about,
+            'truth.star_tracker.latency_s': 0.0,
+            'truth.star_tracker.noise_rate_scale_deg_s': 0.0,
+            'truth.fog.asymmetric_scale_factor': np.zeros(3),
         })
         return _plain(truth)
     rng = np.random.default_rng(seed_sequence(p, RandomStream.DISPERSION))
@@ -113,6 +120,8 @@ def draw_truth(p: dict[str, Any], profile: str | None = None) -> dict[str, Any]:
     arw_f = _lognormal(rng, num(p, 'dispersion.fog_arw_rel'), 3)
     bi_f = _lognormal(rng, num(p, 'dispersion.fog_bias_instability_rel'), 3)
     st_f = _lognormal(rng, num(p, 'dispersion.star_tracker_noise_rel'), 2)
+    latency = num(p, 'star_tracker.latency_s') + num(p, 'dispersion.star_tracker_latency_s') \
+        * float(rng.standard_normal())
     truth.update({
         'truth.spacecraft.inertia': inertia.reshape(-1),
         'truth.wheels.torque_scale_error': scale,
@@ -128,6 +137,10 @@ def draw_truth(p: dict[str, Any], profile: str | None = None) -> dict[str, Any]:
         'truth.fog.bias_instability_deg_h': bi * bi_f,
         'truth.star_tracker.sigma_cross_arcsec': st_cross * float(st_f[0]),
         'truth.star_tracker.sigma_about_arcsec': st_about * float(st_f[1]),
+        'truth.star_tracker.latency_s': max(latency, 0.0),
+        'truth.star_tracker.noise_rate_scale_deg_s':
+            num(p, 'star_tracker.noise_rate_scale_deg_s'),
+        'truth.fog.asymmetric_scale_factor': vec(p, 'plant.fog.asymmetric_scale_factor', 3),
     })
     return _plain(truth)
 

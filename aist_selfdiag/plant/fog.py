@@ -1,7 +1,9 @@
 """Fibre-optic gyro triad: scale-factor error, axis misalignment, bias and noise.
 
 Reading of FOG i (rad/s, along its own sensitive axis) as the mean over the sample interval:
-    y_i = (1 + k_i) e_i^T w_mean + b_i(t) + n_i,
+    y_i = (1 + k_i + a_i sign(u_i)) u_i + b_i(t) + n_i,   u_i = e_i^T w_mean,
+that is a scale factor k_i + a_i for positive and k_i - a_i for negative rates (a_i the
+asymmetric part, half the difference),
     e_i = C_i [cos b cos a, cos b sin a, sin b]^T  (a = alpha_i, b = beta_i, rad),
 with C_i the nominal mounting (instrument x-axis -> nominal axis e0_i in the body frame).
 """
@@ -29,6 +31,7 @@ class FogParams:
     bias_correlation_time_s: float = 3600.0  # Gauss-Markov correlation time; 0 disables
     arw_rad_rt_s: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad/sqrt(s)
     rate_hz: float = 10.0
+    asymmetric_scale_factor: np.ndarray = field(default_factory=lambda: np.zeros(3))  # a_i
 
 
 
@@ -57,6 +60,9 @@ class FogModel:
         self.params = params
         self.rng = rng
         self.matrix = measurement_matrix(params)
+        self._axes = sensitive_axes(params.nominal_axes, params.misalignment_rad)
+        self._asym = np.asarray(params.asymmetric_scale_factor, dtype=float) * np.ones(3)
+        self._asym_on = bool(np.any(self._asym))
         self._bias_const = np.asarray(params.bias_rad_s, dtype=float).copy()
         self._sigma_gm = np.asarray(params.bias_instability_rad_s, dtype=float) * np.ones(3)
         self._tau = float(params.bias_correlation_time_s)
@@ -80,7 +86,10 @@ class FogModel:
             self._bias_gm = phi * self._bias_gm + drive * z[:3]
         noise = self._arw * z[3:] / math.sqrt(dt)
         self.white_noise = noise
-        return self.matrix @ mean_omega_body + self._bias_const + self._bias_gm + noise
+        y = self.matrix @ mean_omega_body + self._bias_const + self._bias_gm + noise
+        if self._asym_on:
+            y = y + self._asym * np.abs(self._axes @ mean_omega_body)
+        return y
 
 
 def datasheet_defaults() -> FogParams:

@@ -1,4 +1,9 @@
-"""Star tracker: body attitude with small-rotation noise, no output above a maximum rate."""
+"""Star tracker: body attitude with small-rotation noise, no output above a maximum rate.
+
+The noise grows with the body rate w: sigma(w) = sigma_0 sqrt(1 + (|w| / w_c)^2), w_c the
+rate scale of the law (0: no growth). A sample stamped t shows the attitude at its
+exposure's mid-time t - latency (exposure_attitude).
+"""
 
 from __future__ import annotations
 
@@ -21,6 +26,8 @@ class StarTrackerParams:
     sigma_about_rad: float = 30.0 * ARCSEC
     rate_hz: float = 5.0
     max_rate_rad_s: float = math.radians(2.0)
+    noise_rate_scale_rad_s: float = 0.0   # w_c of the noise law; 0: the noise does not grow
+    latency_s: float = 0.0                # stamp minus exposure mid-time
 
 
 
@@ -42,7 +49,21 @@ class StarTrackerModel:
         stream does not depend on the motion.
         """
         z = self.rng.standard_normal(3)
-        if float(np.linalg.norm(omega_body)) > self.params.max_rate_rad_s:
+        rate = float(np.linalg.norm(omega_body))
+        if rate > self.params.max_rate_rad_s:
             return None
-        dq = Rotation.from_rotvec(self._noise_map @ z)
+        w_c = self.params.noise_rate_scale_rad_s
+        grow = math.sqrt(1.0 + (rate / w_c) ** 2) if w_c > 0.0 else 1.0
+        dq = Rotation.from_rotvec(self._noise_map @ z * grow)
         return (Rotation.from_quat(q_true) * dq).as_quat(canonical=True)
+
+
+def exposure_attitude(q_prev: np.ndarray | None, q_now: np.ndarray, period_s: float,
+                      latency_s: float) -> np.ndarray:
+    """The attitude (x, y, z, w) latency_s before q_now, interpolated along the rotation from
+    q_prev (period_s before q_now) to q_now; q_now itself without an earlier attitude."""
+    if q_prev is None or latency_s <= 0.0:
+        return np.asarray(q_now, dtype=float)
+    r_prev = Rotation.from_quat(q_prev)
+    step = (r_prev.inv() * Rotation.from_quat(q_now)).as_rotvec()
+    return (r_prev * Rotation.from_rotvec(step * (1.0 - latency_s / period_s))).as_quat()

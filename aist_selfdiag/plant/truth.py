@@ -77,6 +77,7 @@ def fog_truth(p: dict[str, Any]) -> FogParams:
         bias_correlation_time_s=num(p, 'truth.fog.bias_correlation_time_s'),
         arw_rad_rt_s=vec(p, 'truth.fog.arw_deg_rt_h', 3) * DEG_RT_H,
         rate_hz=num(p, 'fog.rate_hz'),
+        asymmetric_scale_factor=vec(p, 'truth.fog.asymmetric_scale_factor', 3),
     )
 
 
@@ -91,6 +92,8 @@ def star_tracker_truth(p: dict[str, Any]) -> StarTrackerParams:
         sigma_about_rad=num(p, 'truth.star_tracker.sigma_about_arcsec') * ARCSEC,
         rate_hz=num(p, 'star_tracker.rate_hz'),
         max_rate_rad_s=num(p, 'star_tracker.max_rate_deg_s') * DEG,
+        noise_rate_scale_rad_s=num(p, 'truth.star_tracker.noise_rate_scale_deg_s') * DEG,
+        latency_s=num(p, 'truth.star_tracker.latency_s'),
     )
 
 
@@ -110,6 +113,10 @@ def truth_summary(p: dict[str, Any]) -> dict[str, Any]:
         'arw_rad_rt_s': f.arw_rad_rt_s.tolist(),
         'arw_deg_rt_h': (f.arw_rad_rt_s / DEG_RT_H).tolist(),
         'noise_sigma_rad_s': (f.arw_rad_rt_s * math.sqrt(f.rate_hz)).tolist(),
+        'asymmetric_scale_factor': f.asymmetric_scale_factor.tolist(),
+        'star_tracker_latency_s': num(p, 'truth.star_tracker.latency_s'),
+        'star_tracker_noise_rate_scale_rad_s':
+            num(p, 'truth.star_tracker.noise_rate_scale_deg_s') * DEG,
         'star_tracker_sigma_cross_rad': num(p, 'truth.star_tracker.sigma_cross_arcsec') * ARCSEC,
         'star_tracker_sigma_about_rad': num(p, 'truth.star_tracker.sigma_about_arcsec') * ARCSEC,
         'inertia_kgm2': vec(p, 'truth.spacecraft.inertia', 9).reshape(3, 3).tolist(),

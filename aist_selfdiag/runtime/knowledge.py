@@ -16,13 +16,15 @@ PROFILES = ('realistic', 'ideal')
 PLANT_NODES = ('dynamics', 'fog', 'star_tracker')
 # What the on-board software is told in the ideal profile, where it knows the plant exactly:
 # its model's stated uncertainties are zero (the noise filter's; a momentum report needs a
-# positive sigma and the unmodelled torque a finite correlation, so these are only tiny).
+# positive sigma and the unmodelled torque a finite correlation, so these are only tiny),
+# and the star tracker, like the ideal plant's, has no latency and a constant noise.
 IDEAL_STATEMENT = {
     'noise.inertia_rel_sigma': 0.0, 'noise.inertia_product_sigma_kgm2': 0.0,
     'noise.wheel_scale_sigma': 0.0, 'noise.wheel_friction_sigma_nm': 0.0,
     'noise.wheel_viscous_sigma_per_s': 0.0, 'noise.disturbance_sigma_nm': 0.0,
     'noise.momentum_sigma_nms': 1.0e-9, 'noise.disturbance_time_s': 2.0e7,
     'noise.disturbance_angle_rad': 1.0e12,
+    'star_tracker.latency_s': 0.0, 'star_tracker.noise_rate_scale_deg_s': 0.0,
 }
 ONBOARD_NODES = ('attitude_controller', 'calibrator', 'noise_estimator')
 

@@ -41,6 +41,7 @@ VECTORS = {
     'plant.fog.scale_factor_error': 3,
     'plant.fog.misalignment_rad': 6,
     'plant.fog.bias_deg_h': 3,
+    'plant.fog.asymmetric_scale_factor': 3,
     'fog.bias_instability_deg_h': 3,
     'fog.arw_deg_rt_h': 3,
     'star_tracker.boresight_body': 3,
@@ -61,6 +62,7 @@ POSITIVE = (
     'noise.wheel_friction_band_nms', 'noise.momentum_sigma_nms',
 )
 NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
+                'star_tracker.latency_s', 'star_tracker.noise_rate_scale_deg_s',
                 'plant.wheels.friction_coulomb_nm', 'plant.wheels.friction_viscous_nm_per_nms',
                 'plant.wheels.momentum_quantum_nms', 'plant.environment.ap',
                 'plant.disturbances.srp_reflectivity',
@@ -128,6 +130,10 @@ def _check_knowledge(params: dict[str, Any]) -> None:
     except (KeyError, TypeError, ValueError):
         raise ConfigError('parameter orbit.epoch_utc must be an ISO 8601 date and time, e.g. '
                           "'2024-06-21T10:30:00'") from None
+    st_period = 1.0 / _number(params, 'star_tracker.rate_hz')
+    if _number(params, 'star_tracker.latency_s') >= st_period:
+        raise ConfigError(f'parameter star_tracker.latency_s must be below the star-tracker '
+                          f'period ({st_period:g} s)')
     latency = _number(params, 'controller.calibration_latency_s')
     period = 1.0 / _number(params, 'sim.control_rate_hz')
     if latency < period:
