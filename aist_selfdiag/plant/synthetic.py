@@ -192,7 +192,9 @@ def fog_readings(
     arw = np.asarray(fog.arw_rad_rt_s, dtype=float) * np.ones(3)
     noise = arw * z[:, 3:] / math.sqrt(dt)
     bias = const + gm
-    return omega_mean @ model.matrix.T + bias + noise, bias
+    asym = np.asarray(fog.asymmetric_scale_factor, dtype=float) * np.ones(3)
+    along = omega_mean @ sensitive_axes(fog.nominal_axes, fog.misalignment_rad).T
+    return omega_mean @ model.matrix.T + asym * np.abs(along) + bias + noise, bias
 
 
 def synthetic_run(
@@ -232,11 +234,18 @@ def synthetic_run(
 
     m = int(t_end * 1e9 // st_ns) + 1
     t_st_ns = np.arange(m, dtype=np.int64) * st_ns
-    rot_true, rate, _ = _kinematics(profiles, q0, t_st_ns * 1e-9, wander_rad)
+    # Each sample shows the attitude at its exposure's mid-time, st.latency_s before its
+    # stamp, with a noise that grows with the body rate (plant.star_tracker).
+    t_exp = np.maximum(t_st_ns * 1e-9 - st.latency_s, 0.0)
+    rot_true, rate, _ = _kinematics(profiles, q0, t_exp, wander_rad)
     sig = np.array([st.sigma_cross_rad, st.sigma_cross_rad, st.sigma_about_rad])
     noise_map = boresight_frame(st.boresight_body).T * sig
     z = np.random.default_rng(st_ss).standard_normal((m, 3))
-    q_st = (rot_true * Rotation.from_rotvec(z @ noise_map.T)).as_quat(canonical=True)
+    speed = np.linalg.norm(rate, axis=1)
+    grow = (np.sqrt(1.0 + (speed / st.noise_rate_scale_rad_s) ** 2)
+            if st.noise_rate_scale_rad_s > 0.0 else np.ones(m))
+    q_st = (rot_true * Rotation.from_rotvec((z @ noise_map.T) * grow[:, None])
+            ).as_quat(canonical=True)
     valid = np.linalg.norm(rate, axis=1) <= st.max_rate_rad_s
     q_st[~valid] = 0.0
 
@@ -248,6 +257,8 @@ def synthetic_run(
         "misalignment_rad": np.asarray(fog.misalignment_rad, dtype=float).reshape(3, 2).copy(),
         "axes_body": e,
         "measurement_matrix": (1.0 + k)[:, None] * e,
+        "asymmetric_scale_factor": np.asarray(fog.asymmetric_scale_factor, dtype=float) * np.ones(3),
+        "time_offset_s": float(st.latency_s),
     }
     return {
         "t_gyro_ns": t_gyro_ns, "dt_s": dt, "readings": readings, "omega_mean": omega_mean,
