@@ -257,7 +257,7 @@ def synthetic_run(
         "misalignment_rad": np.asarray(fog.misalignment_rad, dtype=float).reshape(3, 2).copy(),
         "axes_body": e,
         "measurement_matrix": (1.0 + k)[:, None] * e,
-        "asymmetric_scale_factor": np.asarray(fog.asymmetric_scale_factor, dtype=float) * np.ones(3),
+        "asymmetric_scale_factor": np.asarray(fog.asymmetric_scale_factor, float) * np.ones(3),
         "time_offset_s": float(st.latency_s),
     }
     return {
