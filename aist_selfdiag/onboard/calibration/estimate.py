@@ -27,7 +27,15 @@ DEFAULT_PRIOR_SIGMA = {
     "scale_factor_error": 1e-2,  # 10,000 ppm
     "bias_rad_s": 20.0 * DEG_H,  # 20 deg/h
     "misalignment_rad": 1e-2,  # 10 mrad, about 34 arcmin
+    "time_offset_s": 0.02,  # 20 ms around the datasheet latency
+    "asymmetric_scale_factor": 1e-3,  # 1,000 ppm
 }
+TWELVE = ("scale_factor_error", "bias_rad_s", "misalignment_rad")
+# States beyond the twelve (lsq): the gyro-star-tracker time offset, s (the star tracker's
+# stamp minus the exposure's mid-time), and the asymmetric scale factor a_i of each FOG
+# (reading_i gains a_i |e_i.w|: scale factor dk_i + a_i for positive rates, dk_i - a_i for
+# negative ones).
+NEW_STATES = ("time_offset_s", "asymmetric_scale_factor")
 
 
 def _nan_to_none(x: np.ndarray) -> list | float | None:
@@ -56,6 +64,24 @@ class CalibrationEstimate:
     sigma_misalignment_rad: np.ndarray  # (3, 2) 1-sigma, rad
     skipped: dict[str, int] = field(default_factory=dict)  # reason -> samples/intervals
     prior_sigma: dict = field(default_factory=lambda: dict(DEFAULT_PRIOR_SIGMA))
+    time_offset_s: float = math.nan  # s, the star tracker's stamp lag (lsq)
+    sigma_time_offset_s: float = math.nan
+    asymmetric_scale_factor: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))
+    sigma_asymmetric_scale_factor: np.ndarray = field(
+        default_factory=lambda: np.full(3, math.nan))
+    states: tuple[str, ...] = ()  # the NEW_STATES groups this estimate's model has
+    fixed: tuple[str, ...] = ()  # ... of which held at their prior mean (not estimated)
+
+    def correct_rates(self, reading: np.ndarray) -> np.ndarray:
+        """Body rate (3,) or (N, 3), rad/s, from readings with the asymmetric term: see
+        correct_rates (module function)."""
+        return correct_rates(np.linalg.inv(self.measurement_matrix), self.bias_rad_s,
+                             self.asymmetric_correction(), self.axes_body, reading)
+
+    def asymmetric_correction(self) -> np.ndarray:
+        """The asymmetric scale factors (3,) the correction applies (zero where unknown)."""
+        a = np.asarray(self.asymmetric_scale_factor, dtype=float)
+        return np.where(np.isfinite(a), a, 0.0)
 
     def observed(self) -> dict[str, np.ndarray]:
         """Per parameter, whether the data observed it: its 1-sigma is finite and below
@@ -65,11 +91,17 @@ class CalibrationEstimate:
             return np.isfinite(s) & (s < NOT_ESTIMATED_FRACTION * prior)
 
         p = self.prior_sigma
-        return {
+        out = {
             "scale_factor_error": seen(self.sigma_scale_factor_error, p["scale_factor_error"]),
             "bias_rad_s": seen(self.sigma_bias_rad_s, p["bias_rad_s"]),
             "misalignment_rad": seen(self.sigma_misalignment_rad, p["misalignment_rad"]),
         }
+        sig = {"time_offset_s": self.sigma_time_offset_s,
+               "asymmetric_scale_factor": self.sigma_asymmetric_scale_factor}
+        for key in self.states:
+            if key not in self.fixed:
+                out[key] = seen(sig[key], p[key])
+        return out
 
     def not_estimated(self) -> list[str]:
         """Names of the parameters the data did not observe, e.g. 'misalignment_rad[2][0]'."""
@@ -84,17 +116,25 @@ class CalibrationEstimate:
         shown as a number); the measurement matrix and axes keep the full state."""
         obs = self.observed()
         k = np.where(obs["scale_factor_error"], self.scale_factor_error, np.nan)
+        extra = {}
+        if "time_offset_s" in obs:
+            extra["time_offset_s"] = (float(self.time_offset_s) if bool(obs["time_offset_s"])
+                                      else math.nan)
+        if "asymmetric_scale_factor" in obs:
+            extra["asymmetric_scale_factor"] = np.where(
+                obs["asymmetric_scale_factor"], self.asymmetric_scale_factor, np.nan)
         return replace(
             self, scale_factor_error=k, scale_factor_k=np.where(np.isfinite(k),
                                                                 self.scale_factor_k, np.nan),
             bias_rad_s=np.where(obs["bias_rad_s"], self.bias_rad_s, np.nan),
-            misalignment_rad=np.where(obs["misalignment_rad"], self.misalignment_rad, np.nan))
+            misalignment_rad=np.where(obs["misalignment_rad"], self.misalignment_rad, np.nan),
+            **extra)
 
     def to_dict(self, source: str = "live") -> dict:
         """The CAL record of the design's report.json / calibration.json (NaN -> None; a
         parameter the data did not observe is None and named in not_estimated)."""
         shown = self.reported()
-        return {
+        out = {
             "method": self.method,
             "source": source,
             "samples": int(self.samples),
@@ -113,19 +153,45 @@ class CalibrationEstimate:
             "skipped": {k: int(v) for k, v in self.skipped.items()},
             "not_estimated": self.not_estimated(),
         }
+        if self.states:  # added fields: readers of the twelve keep working
+            out["time_offset_s"] = _nan_to_none(np.float64(shown.time_offset_s))
+            out["asymmetric_scale_factor"] = _nan_to_none(shown.asymmetric_scale_factor)
+            out["sigma"]["time_offset_s"] = _nan_to_none(np.float64(self.sigma_time_offset_s))
+            out["sigma"]["asymmetric_scale_factor"] = _nan_to_none(
+                self.sigma_asymmetric_scale_factor)
+            out["fixed"] = list(self.fixed)
+        return out
 
     def correct(self, reading: np.ndarray) -> np.ndarray:
-        """Body rate G^-1 (reading - b), rad/s, for readings (3,) or (N, 3)."""
+        """Body rate G^-1 (reading - b), rad/s, for readings (3,) or (N, 3) (without the
+        asymmetric term: correct_rates has it)."""
         r = np.asarray(reading, dtype=float) - self.bias_rad_s
         return np.linalg.solve(self.measurement_matrix, r.T).T
+
+
+def correct_rates(g_inv: np.ndarray, bias_rad_s: np.ndarray, asym: np.ndarray,
+                  axes_body: np.ndarray, reading: np.ndarray) -> np.ndarray:
+    """Body rate w = G^-1 (y - b - a |u|), u_i = e_i . G^-1 (y - b) (the rate along FOG i's
+    axis, rad/s; the second-order error a^2 u is below 1e-8 u), for readings y (3,) or (N, 3)
+    rad/s; g_inv (3, 3) = G^-1, bias b (3,) rad/s, asym a (3,), axes_body (3, 3) rows e_i
+    (the least-squares model takes u along the nominal axis: the two differ by the
+    misalignment, ~1e-3 of a term itself ~1e-4 of the rate)."""
+    d = np.asarray(reading, dtype=float) - bias_rad_s
+    w = d @ np.asarray(g_inv).T
+    a = np.asarray(asym, dtype=float)
+    if not a.any():
+        return w
+    u = np.abs(w @ np.asarray(axes_body).T)
+    return w - (u * a) @ np.asarray(g_inv).T
 
 
 def _estimate(
     method: str, nominal_axes: np.ndarray, k: np.ndarray, b: np.ndarray, mis: np.ndarray,
     sk: np.ndarray, sb: np.ndarray, smis: np.ndarray, samples: int, intervals: int,
-    skipped: dict[str, int], prior_sigma: dict | None = None,
+    skipped: dict[str, int], prior_sigma: dict | None = None, **extra,
 ) -> CalibrationEstimate:
-    """CalibrationEstimate from parameters and their 1-sigma (axes from common.geometry)."""
+    """CalibrationEstimate from parameters and their 1-sigma (axes from common.geometry);
+    extra: the fields of the states beyond the twelve."""
     k = np.asarray(k, dtype=float)
     mis = np.asarray(mis, dtype=float).reshape(3, 2)
     axes = sensitive_axes(nominal_axes, mis)
@@ -139,6 +205,7 @@ def _estimate(
         sigma_misalignment_rad=np.asarray(smis, dtype=float).reshape(3, 2).copy(),
         skipped=dict(skipped),
         prior_sigma=dict(prior_sigma or DEFAULT_PRIOR_SIGMA),
+        **extra,
     )
 
 

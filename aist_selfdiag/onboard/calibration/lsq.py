@@ -1,4 +1,5 @@
-"""The streaming least-squares (Kalman-form) calibration of the twelve FOG parameters.
+"""The streaming least-squares (Kalman-form) calibration of the twelve FOG parameters, the
+gyro-star-tracker time offset and the FOGs' asymmetric scale factors.
 
 Conventions: times are integer nanoseconds (t_ns) or seconds (*_s); rates rad/s; angles rad;
 quaternions (x, y, z, w), body in ECI (v_eci = R(q) v_body).
@@ -38,30 +39,46 @@ _QM_S = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
 _QM_F = np.array([-2.0, 2.0, 2.0, 2.0, -2.0, 2.0, 2.0, 2.0, -2.0])
 _QM_C = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
 
-# LSQ parameter layout (12,): s_1..3, b_1..3, m_1..3, n_1..3 with c_i = (1 + s_i, m_i, n_i):
-# the coefficients of the design's linear model (to first order s = dk, m = alpha, n = beta).
+# LSQ parameter layout (16,): s_1..3, b_1..3, m_1..3, n_1..3 with c_i = (1 + s_i, m_i, n_i):
+# the coefficients of the design's linear model (to first order s = dk, m = alpha, n = beta);
+# then the time offset tau (s) and the asymmetric scale factors a_1..3.
 _S, _B, _M, _N = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+_TAU, _A = 12, slice(13, 16)
+NX = 19  # error states: the attitude error (3) and the sixteen parameters
+_XT = 3 + _TAU  # state index of tau
+_XA = slice(3 + _A.start, 3 + _A.stop)  # state indices of a_1..3
+TIME_OFFSET = 'time_offset_s'
+ASYMMETRIC = 'asymmetric_scale_factor'
 
 
 class LsqCalibrator:
-    """Streaming weighted least squares of the twelve parameters, in Kalman form.
+    """Streaming weighted least squares of the calibration parameters, in Kalman form.
 
     A multiplicative-error attitude filter with calibration states (after Pittelkau). States:
-    the body-frame attitude error dtheta (true = estimate (x) exp(dtheta)) and the twelve
-    coefficients of the design's linear model,
-        reading_i = (1 + s_i) e0_i.w + m_i (de_i/dalpha)_0.w + n_i (de_i/dbeta)_0.w + b_i,
-    i.e. the rows of G in each instrument frame, c_i = C_i^T (1 + dk_i) e_i = (1 + s_i, m_i,
-    n_i); to first order s = dk, m = alpha, n = beta. The reading is exactly linear in them,
+    the body-frame attitude error dtheta (true = estimate (x) exp(dtheta)), the twelve
+    coefficients of the design's linear model with the asymmetric scale factors a_i,
+        reading_i = (1 + s_i) e0_i.w + m_i (de_i/dalpha)_0.w + n_i (de_i/dbeta)_0.w + b_i
+                    + a_i |e0_i.w|,
+    (a scale factor s_i + a_i for positive rates along the axis and s_i - a_i for negative
+    ones), and the time offset tau, s: a star-tracker sample stamped t shows the attitude at
+    t - tau (the stamp lags the exposure's mid-time), predicted as q(t) (x) exp(-w tau) with
+    w the body rate at t, so the attitude residual's sensitivity to tau is -w. The rest of
+    the model: the rows of G in each instrument frame, c_i = C_i^T (1 + dk_i) e_i = (1 + s_i,
+    m_i, n_i); to first order s = dk, m = alpha, n = beta. The reading is exactly linear in them,
     so what one turn reveals before the other parameters are known is never linearised about
     a wrong value (with (dk, alpha, beta) as states, the X turns would fix dk_1 to
     (1 + dk_1) cos(alpha_1) cos(beta_1) - 1, a bias of ~2 ppm). estimate() maps them exactly to
     (dk, alpha, beta), the covariance by the Jacobian.
 
-    Each gyro sample propagates the attitude, q <- q (x) exp(w dt), w = G^-1 (reading - b),
-    and accumulates the error-state transition (the partials above at w) and the gyro angle
-    noise G^-1 diag(ARW^2 dt) G^-T. Each valid star-tracker sample updates with z =
-    rotvec(q^-1 (x) q_st) and its body-frame covariance, then folds the error estimate into
-    q and the parameters (reset). The covariance is propagated only at updates (and at
+    Each gyro sample propagates the attitude, q <- q (x) exp(w dt), w = G^-1 (reading - b -
+    a |u|) with u_i = e0_i.G^-1 (reading - b) (the rate along FOG i's nominal axis; the
+    second-order error a^2 u is below 1e-8 u), and accumulates the error-state transition
+    (the partials above at w, |u| those of a) and the gyro angle noise G^-1 diag(ARW^2 dt)
+    G^-T. Each valid star-tracker sample updates with z = rotvec((q (x) exp(-w tau))^-1 (x)
+    q_st), H = [I, ..., -w (tau), ...] and its body-frame covariance R0 (1 + (|w| / w_c)^2)
+    (the star tracker's noise law, w_c its datasheet rate scale; 0: constant), then folds the
+    error estimate into q and the parameters (reset). The covariance is propagated only at
+    updates (and at
     least every max_span_s). A star-tracker sample between two gyro stamps waits for the
     next gyro sample, which is split at its time. The first valid one initialises q.
 
@@ -69,10 +86,15 @@ class LsqCalibrator:
     the estimate tracks b(t). Priors: zero mean, 1-sigma DEFAULT_PRIOR_SIGMA unless given
     (weak against the datasheet-class errors). The reported bias sigma is
     sqrt(P_bb + sigma_bi^2): the uncertainty of the constant part of the bias, since the data
-    cannot tell the Gauss-Markov wander (stationary sigma_bi) from the constant.
+    cannot tell the Gauss-Markov wander (stationary sigma_bi) from the constant. The time
+    offset's prior mean is time_offset_prior_s (the datasheet latency) and the asymmetric
+    scale factors' zero; their prior sigmas are prior_sigma['time_offset_s'] and
+    prior_sigma['asymmetric_scale_factor']. estimate_time_offset /
+    estimate_asymmetric_scale_factor False hold that group at its prior mean with zero
+    covariance: it is then part of the model but not estimated ('fixed' in the estimate).
 
     exclude_channel(j) (a faulty FOG) stops using channel j's readings from then on: its
-    four parameters keep their last estimate and sigma (their covariance with everything
+    five parameters keep their last estimate and sigma (their covariance with everything
     else is dropped, so no update moves them), and the propagation takes the body rate
     along e0_j from the star tracker instead (AttitudeRate over reference_window_s), i.e.
     row j of G becomes e0_j and reading j the reference rate along it; the gyro-noise
@@ -94,6 +116,10 @@ class LsqCalibrator:
         prior_sigma: dict | None = None,
         max_span_s: float = 1.0,
         reference_window_s: float = 1.0,
+        time_offset_prior_s: float = 0.0,
+        st_noise_rate_scale_rad_s: float = 0.0,
+        estimate_time_offset: bool = True,
+        estimate_asymmetric_scale_factor: bool = True,
     ) -> None:
         self.nominal_axes = np.asarray(nominal_axes, dtype=float)
         self._arw2 = (np.asarray(arw_rad_rt_s, dtype=float) * np.ones(3)) ** 2
@@ -107,23 +133,37 @@ class LsqCalibrator:
             raise ValueError(f"unknown prior_sigma keys {sorted(unknown)}")
         prior = dict(DEFAULT_PRIOR_SIGMA, **(prior_sigma or {}))
         self.prior_sigma = prior
+        self.estimates_time_offset = bool(estimate_time_offset)
+        self.estimates_asymmetric = bool(estimate_asymmetric_scale_factor)
         sig = np.concatenate([
             np.full(3, prior["scale_factor_error"]), np.full(3, prior["bias_rad_s"]),
             np.full(6, prior["misalignment_rad"]),
+            [prior[TIME_OFFSET] if self.estimates_time_offset else 0.0],
+            np.full(3, prior[ASYMMETRIC] if self.estimates_asymmetric else 0.0),
         ])
-        self._P = np.zeros((15, 15))
+        self._P = np.zeros((NX, NX))
         self._P[3:, 3:] = np.diag(sig**2)
-        self._p = np.zeros(12)
+        self._p = np.zeros(16)
+        self._p[_TAU] = float(time_offset_prior_s)
+        self.time_offset_prior_s = float(time_offset_prior_s)
+        w_c = float(st_noise_rate_scale_rad_s)
+        self._inv_wc2 = 1.0 / (w_c * w_c) if w_c > 0.0 else 0.0
+        # The rates of the last two gyro samples (mid time ns, rate rad/s), for the body
+        # rate over the star tracker's lag (see _lag_rate).
+        self._wa: tuple[int | None, list[float]] = (None, [0.0, 0.0, 0.0])
+        self._wb: tuple[int | None, list[float]] = (None, [0.0, 0.0, 0.0])
+        self._half_dt_ns = 0
+        self._fresh = False  # True from the first fix to the first gyro sample
         self._max_span = float(max_span_s)
         self._q0: list[float] | None = None  # attitude at the last covariance step (x, y, z, w)
         self._t_ns: int | None = None  # time of the state
         self._dq = [0.0, 0.0, 0.0, 1.0]  # rotation since _q0 (x, y, z, w)
         self._r_dq = qmatrix(self._dq)
-        self._acc = np.zeros((9, 4))  # sum dt R(dq_k) [1, w_k] (flattened R)
+        self._acc = np.zeros((9, 7))  # sum dt R(dq_k) [1, w_k, |u_k|] (flattened R)
         self._span = 0.0  # s since the last covariance step
         self._pending: deque[tuple[int, list[float]]] = deque()
-        self._p_diag = self._P.reshape(-1)[::16]  # view of the diagonal of P
-        self._phi = np.eye(15)
+        self._p_diag = self._P.reshape(-1)[::NX + 1]  # view of the diagonal of P
+        self._phi = np.eye(NX)
         # Reading partials d reading_i / d p_c = mrow[0, c] + sum_j w_j mrow[1 + j, c], column
         # c belonging to channel c mod 3 (constant: the model is linear in p).
         e0 = sensitive_axes(self.nominal_axes, np.zeros((3, 2)))
@@ -132,6 +172,7 @@ class LsqCalibrator:
         self._mrow[0, _B] = 1.0
         self._mrow[1:, _S], self._mrow[1:, _M], self._mrow[1:, _N] = e0.T, da.T, db.T
         self._g0 = e0
+        self._e0 = e0.ravel().tolist()  # unit nominal axes, rows
         self._lin = np.zeros((9, 12))  # G.ravel() = g0.ravel() + lin @ p
         for i in range(3):
             for part, rows in ((_S, e0), (_M, da), (_N, db)):
@@ -159,26 +200,35 @@ class LsqCalibrator:
     def __setstate__(self, state: dict) -> None:
         """Copies (copy.deepcopy) get their own views of P and W again."""
         self.__dict__.update(state)
-        self._p_diag = self._P.reshape(-1)[::16]
+        self._p_diag = self._P.reshape(-1)[::NX + 1]
         self._w = self._w4.reshape(12, 12)
 
     # --- parameter-dependent quantities ------------------------------------------------
     def _refresh(self) -> None:
-        """G^-1, bias, transition partials W and gyro noise N for the current parameters."""
+        """G^-1, bias, asymmetric factors, transition partials W and gyro noise N for the
+        current parameters."""
         p = self._p
-        g = self._g0 + (self._lin @ p).reshape(3, 3)
+        g = self._g0 + (self._lin @ p[:12]).reshape(3, 3)
         b = p[_B].tolist()
+        a = p[_A].tolist()
         arw2 = self._arw2
         if self.excluded:  # see the class doc
             arw2 = arw2.copy()
             for j in self.excluded:
                 g[j] = self._g0[j]
                 b[j] = 0.0
+                a[j] = 0.0
                 arw2[j] = self._ref.variance(self._g0[j]) * self._ref_tau
             self._ref_reading = (self._g0 @ self._ref.rate).tolist()
         gi = inv3(g)
         self._gi = gi.ravel().tolist()
         self._b = b
+        self._a = a
+        self._asym_on = any(v != 0.0 for v in a)
+        # d w / d a_i = -G^-1[:, i] |u_i| (zero for an excluded channel)
+        self._neg_gi = -gi
+        for j in self.excluded:
+            self._neg_gi[:, j] = 0.0
         # W[3 m + j, c] = -G^-1[j, c mod 3] mrow[m, c]: the transition block -G^-1 M_m.
         np.multiply((-gi)[None, :, self._col_channel], self._mrow[:, None, :], out=self._w4)
         for j in self.excluded:
@@ -200,7 +250,7 @@ class LsqCalibrator:
         if j in self.excluded:
             return
         self._propagate()
-        idx = [3 + j, 6 + j, 9 + j, 12 + j]
+        idx = [3 + j, 6 + j, 9 + j, 12 + j, _XA.start + j]
         P = self._P
         block = P[np.ix_(idx, idx)].copy()
         P[idx, :] = 0.0
@@ -263,16 +313,30 @@ class LsqCalibrator:
         self.skipped[reason] = self.skipped.get(reason, 0) + 1
 
     # --- propagation ---------------------------------------------------------------------
-    def _step(self, y: list, span: float) -> None:
-        """Propagates the attitude by span s with the reading y and accumulates the transition."""
-        gi, b = self._gi, self._b
+    def _step(self, y: list, span: float, mid_ns: int) -> None:
+        """Propagates the attitude by span s with the reading y (of the sample centred at
+        mid_ns) and accumulates the transition."""
+        gi, b, e = self._gi, self._b, self._e0
         d0, d1, d2 = y[0] - b[0], y[1] - b[1], y[2] - b[2]
         w0 = gi[0] * d0 + gi[1] * d1 + gi[2] * d2
         w1 = gi[3] * d0 + gi[4] * d1 + gi[5] * d2
         w2 = gi[6] * d0 + gi[7] * d1 + gi[8] * d2
+        u0 = abs(e[0] * w0 + e[1] * w1 + e[2] * w2)
+        u1 = abs(e[3] * w0 + e[4] * w1 + e[5] * w2)
+        u2 = abs(e[6] * w0 + e[7] * w1 + e[8] * w2)
+        if self._asym_on:
+            a = self._a
+            c0, c1, c2 = a[0] * u0, a[1] * u1, a[2] * u2
+            w0 = w0 - (gi[0] * c0 + gi[1] * c1 + gi[2] * c2)
+            w1 = w1 - (gi[3] * c0 + gi[4] * c1 + gi[5] * c2)
+            w2 = w2 - (gi[6] * c0 + gi[7] * c1 + gi[8] * c2)
+        if mid_ns != self._wb[0]:
+            self._wa = self._wb
+        self._wb = (mid_ns, [w0, w1, w2])
         self._dq = qmul(self._dq, qexp(w0 * span, w1 * span, w2 * span))
         self._r_dq = r = qmatrix(self._dq)
-        self._acc += np.outer(r, (span, w0 * span, w1 * span, w2 * span))
+        self._acc += np.outer(r, (span, w0 * span, w1 * span, w2 * span,
+                                  u0 * span, u1 * span, u2 * span))
         self._span += span
 
     def _propagate(self) -> None:
@@ -281,10 +345,11 @@ class LsqCalibrator:
         if span <= 0.0:
             return
         a = np.array(self._r_dq).reshape(3, 3).T  # attitude-error transition over the span
-        acc = self._acc.reshape(3, 3, 4)
-        phi = self._phi  # [[a, b], [0, I]]
+        acc = self._acc.reshape(3, 3, 7)
+        phi = self._phi  # [[a, b], [0, I]]; tau does not enter the propagation
         phi[:3, :3] = a
-        phi[:3, 3:] = a @ (acc.transpose(0, 2, 1).reshape(3, 12) @ self._w)
+        phi[:3, 3:15] = a @ (acc[:, :, :4].transpose(0, 2, 1).reshape(3, 12) @ self._w)
+        phi[:3, _XA] = a @ np.einsum('rci,ci->ri', acc[:, :, 4:], self._neg_gi)
         mbar = a @ acc[:, :, 0]  # span x the mean transition of the gyro noise
         P = self._P
         self._p_diag[6:9] += self._q_bias * span
@@ -299,18 +364,27 @@ class LsqCalibrator:
     def _update(self, q: list[float]) -> None:
         """Star-tracker update at the state time, then the reset of the error state."""
         self._propagate()
-        z = qlog(qmul(qconj(self._q0), q))
+        tau = float(self._p[_TAU])
+        w = self._lag_rate(tau)
+        # the attitude the sample shows, tau before the state time: q (x) exp(-w tau)
+        pred_inv = qmul(qexp(w[0] * tau, w[1] * tau, w[2] * tau), qconj(self._q0))
+        z = qlog(qmul(pred_inv, q))
         P = self._P
+        wv = np.array(w)
+        ph = P[:, :3] - np.outer(P[:, _XT], wv)  # P H^T, H = [I, 0, -w (tau), 0]
+        hph = ph[:3, :] - np.outer(wv, ph[_XT, :])  # H P H^T
+        grow2 = 1.0 + (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * self._inv_wc2
         f = self._st_frame
-        self._innovations.append((f @ z).tolist())
-        self._predicted_sum += np.einsum('ij,jk,ik->i', f, P[:3, :3], f)
+        # formula (11) statistics on the noise scaled back to the rate-free law (R0)
+        self._innovations.append((f @ z / math.sqrt(grow2)).tolist())
+        self._predicted_sum += np.einsum('ij,jk,ik->i', f, hph, f) / grow2
         self._predicted_n += 1
         if len(self._innovations) >= INNOVATION_BATCH:
             self._innovation_moments.update_many(np.array(self._innovations))
             self._innovations = []
-        k = P[:, :3] @ inv3(P[:3, :3] + self._r_st)  # gain (15, 3)
+        k = ph @ inv3(hph + self._r_st * grow2)  # gain (NX, 3)
         dx = k @ z
-        P -= k @ P[:3, :]
+        P -= k @ ph.T
         P[:] = 0.5 * (P + P.T)
         x, y, zq, w = qmul(self._q0, qexp(*dx[:3].tolist()))
         n = 1.0 / math.sqrt(x * x + y * y + zq * zq + w * w)
@@ -331,6 +405,39 @@ class LsqCalibrator:
         self._P[:3, :3] = self._r_st
         self._P[:3, 3:] = 0.0
         self._P[3:, :3] = 0.0
+        self._wa = self._wb = (None, [0.0, 0.0, 0.0])
+        self._fresh = True  # the first gyro sample sets the rate the first fix was seen at
+
+    def _first_rate(self, y: list) -> None:
+        """At the first gyro sample after the first fix: that fix showed the attitude tau
+        before its stamp, q_st = q(t0) (x) exp(-w tau) (x) exp(n), so q(t0) = q_st (x)
+        exp(w tau) with the error w dtau - n: its covariance R (1 + (|w| / w_c)^2) + w w^T
+        P_tautau and its covariance with tau w P_tautau."""
+        self._fresh = False
+        gi, b = np.array(self._gi).reshape(3, 3), np.array(self._b)
+        w = gi @ (np.array(y) - b)
+        tau = float(self._p[_TAU])
+        x, yq, zq, wq = qmul(self._q0, qexp(*(w * tau).tolist()))
+        n = 1.0 / math.sqrt(x * x + yq * yq + zq * zq + wq * wq)
+        self._q0 = [x * n, yq * n, zq * n, wq * n]
+        P = self._P
+        p_tt = P[_XT, _XT]
+        grow2 = 1.0 + float(w @ w) * self._inv_wc2
+        P[:3, :3] = self._r_st * grow2 + np.outer(w, w) * p_tt
+        P[:3, _XT] = P[_XT, :3] = w * p_tt
+
+    def _lag_rate(self, tau: float) -> list[float]:
+        """The body rate (rad/s) over the star tracker's lag (t - tau, t], t the state time:
+        the rate at t - tau / 2, from the last two gyro samples' mean rates, linear in time
+        between their mid times (exact at a constant angular acceleration; a sample's own
+        mean rate is that of its mid time, up to dt / 2 + tau / 2 away). Without a previous
+        sample, or across a gap, the last sample's rate."""
+        (ma, wa), (mb, wb) = self._wa, self._wb
+        if ma is None or mb is None or not 0 < mb - ma <= 3 * self._half_dt_ns:
+            return wb
+        f = (self._t_ns - 0.5e9 * tau - mb) / (mb - ma)
+        return [wb[0] + (wb[0] - wa[0]) * f, wb[1] + (wb[1] - wa[1]) * f,
+                wb[2] + (wb[2] - wa[2]) * f]
 
     # --- public interface ------------------------------------------------------------------
     def add_gyro(self, t_ns: int, reading: np.ndarray, dt_s: float) -> None:
@@ -351,17 +458,21 @@ class LsqCalibrator:
         if t_ns <= self._t_ns:
             self._skip("gyro_out_of_order")
             return
+        if self._fresh:
+            self._first_rate(y)
+        self._half_dt_ns = round(dt_s * 0.5e9)
+        mid = t_ns - self._half_dt_ns
         if t_ns - self._t_ns > 1.5e9 * dt_s:
             self._skip("gyro_gap")
         while self._pending and self._pending[0][0] <= t_ns:
             t_st, q = self._pending.popleft()
             if t_st > self._t_ns:
-                self._step(y, (t_st - self._t_ns) * 1e-9)
+                self._step(y, (t_st - self._t_ns) * 1e-9, mid)
                 self._t_ns = t_st
             self._update(q)
             y = self._used(y)
         if t_ns > self._t_ns:
-            self._step(y, (t_ns - self._t_ns) * 1e-9)
+            self._step(y, (t_ns - self._t_ns) * 1e-9, mid)
             self._t_ns = t_ns
         self.samples += 1
         if self._span >= self._max_span:
@@ -378,7 +489,7 @@ class LsqCalibrator:
         """
         t = np.asarray(t_ns, dtype=np.int64)
         n, i = len(t), 0
-        while i < n and (self._t_ns is None or self._pending):
+        while i < n and (self._t_ns is None or self._pending or self._fresh):
             self.add_gyro(int(t[i]), readings[i], dt_s)
             i += 1
         if i == n:
@@ -400,17 +511,31 @@ class LsqCalibrator:
         span = steps * 1e-9
         gi = np.array(self._gi).reshape(3, 3)
         d = y - np.array(self._b)
-        w = np.empty((len(t), 4))  # (span, w span): the accumulated row of each sample
+        # w_j = gi[j, 0] d0 + gi[j, 1] d1 + gi[j, 2] d2 for each row, in _step's order; then
+        # |u_i| = |e0_i . w| and, with asymmetric factors, w -= G^-1 (a |u|)
+        rate = gi[:, 0] * d[:, 0:1] + gi[:, 1] * d[:, 1:2] + gi[:, 2] * d[:, 2:3]
+        e = self._g0
+        u = np.abs(e[:, 0] * rate[:, 0:1] + e[:, 1] * rate[:, 1:2] + e[:, 2] * rate[:, 2:3])
+        if self._asym_on:
+            c = u * np.array(self._a)
+            rate = rate - (gi[:, 0] * c[:, 0:1] + gi[:, 1] * c[:, 1:2] + gi[:, 2] * c[:, 2:3])
+        w = np.empty((len(t), 7))  # (span, w span, |u| span): the accumulated row of each
         w[:, 0] = span
-        # w_j = gi[j, 0] d0 + gi[j, 1] d1 + gi[j, 2] d2 for each row, in _step's order
-        np.multiply((gi[:, 0] * d[:, 0:1] + gi[:, 1] * d[:, 1:2] + gi[:, 2] * d[:, 2:3]),
-                    span[:, None], out=w[:, 1:])
+        np.multiply(rate, span[:, None], out=w[:, 1:4])
+        np.multiply(u, span[:, None], out=w[:, 4:])
+        self._half_dt_ns = round(dt_s * 0.5e9)
+        mids = t - self._half_dt_ns
         pos, m = 0, len(t)
         while pos < m:
             total = np.cumsum(np.concatenate(([self._span], span[pos:])))[1:]
             hit = np.flatnonzero(total >= self._max_span)
             end = pos + (int(hit[0]) + 1 if hit.size else m - pos)
             self._steps(w[pos:end], float(total[end - pos - 1]))
+            if end - pos >= 2:
+                self._wa = (int(mids[end - 2]), rate[end - 2].tolist())
+            else:
+                self._wa = self._wb
+            self._wb = (int(mids[end - 1]), rate[end - 1].tolist())
             self.samples += end - pos
             self._t_ns = int(t[end - 1])
             pos = end
@@ -418,7 +543,7 @@ class LsqCalibrator:
                 self._propagate()
 
     def _steps(self, w: np.ndarray, span_total: float) -> None:
-        """_step for each row (span, w0 span, w1 span, w2 span) in turn: the rotations'
+        """_step for each row (span, w span (3), |u| span (3)) in turn: the rotations'
         running product, then their matrices and the transition sums for the block."""
         rx, ry, rz = w[:, 1], w[:, 2], w[:, 3]
         h2 = 0.25 * (rx * rx + ry * ry + rz * rz)
@@ -482,8 +607,15 @@ class LsqCalibrator:
         skipped = dict(self.skipped)
         if self._pending:
             skipped["st_pending"] = len(self._pending)
+        sd = np.sqrt(np.diag(self._P))
+        fixed = tuple(name for name, on in ((TIME_OFFSET, self.estimates_time_offset),
+                                            (ASYMMETRIC, self.estimates_asymmetric)) if not on)
         return _estimate("lsq", self.nominal_axes, k, p[_B], mis, sk, sb, smis, self.samples,
-                         self.updates, skipped, self.prior_sigma)
+                         self.updates, skipped, self.prior_sigma,
+                         time_offset_s=float(p[_TAU]), sigma_time_offset_s=float(sd[_XT]),
+                         asymmetric_scale_factor=p[_A].copy(),
+                         sigma_asymmetric_scale_factor=sd[_XA].copy(),
+                         states=(TIME_OFFSET, ASYMMETRIC), fixed=fixed)
 
     @property
     def attitude_covariance(self) -> np.ndarray:
