@@ -12,6 +12,7 @@ exactly. Synthetic data, no ROS; the module takes about 10 s.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -34,16 +35,28 @@ ST_OFFSET_NS = 3_000_000  # star-tracker stamps between gyro stamps: they wait i
 GAP_S = (50.0, 55.0)  # no star-tracker sample: blocks longer than max_span_s
 
 
-@pytest.fixture(scope='module')
-def run() -> dict:
-    """About 170 s: a rest, 30 deg out and back about X and about Y, then a rest."""
+def _run(fog=FOG, st=ST) -> dict:
     plan = out_and_back_plan(angle_deg=30.0, rate_deg_s=1.0, accel_deg_s2=0.5, dwell_s=10.0,
                              axes=(np.eye(3)[0], np.eye(3)[1]))
-    r = synthetic_run(11, FOG, ST, gyro_hz=GYRO_HZ, st_hz=ST_HZ, plan=plan, hold0_s=40.0)
+    r = synthetic_run(11, fog, st, gyro_hz=GYRO_HZ, st_hz=ST_HZ, plan=plan, hold0_s=40.0)
     t_st = r['t_st_ns'] + ST_OFFSET_NS
     keep = ~((t_st >= GAP_S[0] * 1e9) & (t_st < GAP_S[1] * 1e9))
     r['t_st_ns'], r['q_st'] = t_st[keep], r['q_st'][keep]
     return r
+
+
+@pytest.fixture(scope='module')
+def run() -> dict:
+    """About 170 s: a rest, 30 deg out and back about X and about Y, then a rest."""
+    return _run()
+
+
+@pytest.fixture(scope='module')
+def run_effects() -> dict:
+    """The same with a star-tracker latency of 35 ms, its noise growing with the rate and
+    asymmetric scale factors, for the states beyond the twelve."""
+    return _run(dataclasses.replace(FOG, asymmetric_scale_factor=np.array([5e-5, -4e-5, 6e-5])),
+                dataclasses.replace(ST, latency_s=0.035, noise_rate_scale_rad_s=1.0 * DEG))
 
 
 def events(run: dict, seed: int = 0) -> list[tuple]:
@@ -77,18 +90,21 @@ def rows(evs: list[tuple]) -> list[tuple]:
 def assert_estimates_equal(a, b) -> None:
     ea, eb = a.estimate(), b.estimate()
     assert (ea.samples, ea.intervals, ea.skipped) == (eb.samples, eb.intervals, eb.skipped)
+    assert (ea.states, ea.fixed) == (eb.states, eb.fixed)
     for key in ('scale_factor_error', 'bias_rad_s', 'misalignment_rad',
-                'sigma_scale_factor_error', 'sigma_bias_rad_s', 'sigma_misalignment_rad'):
+                'sigma_scale_factor_error', 'sigma_bias_rad_s', 'sigma_misalignment_rad',
+                'time_offset_s', 'sigma_time_offset_s', 'asymmetric_scale_factor',
+                'sigma_asymmetric_scale_factor'):
         x, y = np.asarray(getattr(ea, key)), np.asarray(getattr(eb, key))
         assert np.array_equal(np.isnan(x), np.isnan(y)), key
         ok = ~np.isnan(x)
         assert np.all(np.abs(x[ok] - y[ok]) <= REL * np.abs(x[ok])), key
 
 
-def lsq() -> LsqCalibrator:
+def lsq(**kw) -> LsqCalibrator:
     return LsqCalibrator(FOG.nominal_axes, FOG.arw_rad_rt_s, FOG.bias_instability_rad_s,
                          FOG.bias_correlation_time_s, ST.sigma_cross_rad, ST.sigma_about_rad,
-                         ST.boresight_body)
+                         ST.boresight_body, **kw)
 
 
 def paper() -> PaperCalibrator:
@@ -112,15 +128,30 @@ def feed(est, evs: list[tuple], dt: float, exclude_at_s: float | None = None) ->
             est.add_star_tracker(ev[1], ev[2])
 
 
-@pytest.mark.parametrize('exclude_at_s', [None, 90.0])
-def test_lsq_block_form_equals_the_rows(run, exclude_at_s):
+NEW_STATES = {'time_offset_prior_s': 0.040, 'st_noise_rate_scale_rad_s': 1.0 * DEG}
+
+
+@pytest.mark.parametrize('data, exclude_at_s, options', [
+    ('run', None, {}), ('run', 90.0, {}),
+    ('run_effects', None, NEW_STATES), ('run_effects', 90.0, NEW_STATES),
+    ('run_effects', None, dict(NEW_STATES, estimate_time_offset=False,
+                               estimate_asymmetric_scale_factor=False)),
+], ids=['plain', 'plain-excluded', 'effects', 'effects-excluded', 'effects-states-off'])
+def test_lsq_block_form_equals_the_rows(data, exclude_at_s, options, request):
     """Updates at waiting star-tracker samples, a 5 s gap (covariance steps inside a
-    block) and an excluded channel: the same estimate, attitude and covariance."""
+    block) and an excluded channel, with and without a star-tracker latency, its rate law
+    and asymmetric scale factors (the time offset, the asymmetric factors and the rate
+    over the lag must come out the same): the same estimate, attitude and covariance."""
+    run = request.getfixturevalue(data)
     evs = events(run)
-    a, b = lsq(), lsq()
+    a, b = lsq(**options), lsq(**options)
     feed(a, rows(evs), run['dt_s'], exclude_at_s)
     feed(b, evs, run['dt_s'], exclude_at_s)
     assert a.updates > 300 and a.samples == len(run['t_gyro_ns'])
+    if data == 'run_effects' and options.get('estimate_time_offset', True):
+        # the states are in play: the offset moved from its prior (40 ms) towards 38 ms
+        # (the 35 ms latency and the stamps' ST_OFFSET_NS)
+        assert abs(a.estimate().time_offset_s - a.time_offset_prior_s) > 1e-3
     assert_estimates_equal(a, b)
     assert np.all(np.abs(a.attitude - b.attitude) <= REL)
     assert np.all(np.abs(a.attitude_covariance - b.attitude_covariance)

@@ -89,6 +89,14 @@
                                               # every result period (follows bias wander)
     calibrator.diagnostics_period_s: 10.0     # /diagnostics
     calibrator.segment_history_s: 600.0       # how far back a segment may start
+    # States of the least-squares calibrator beyond the twelve; false holds a group at its
+    # prior mean (not estimated), for comparison.
+    calibrator.estimate_time_offset: true     # gyro-star-tracker time offset (stamp lag)
+    calibrator.time_offset_prior_sigma_s: 0.02  # [assumed] 1-sigma prior around
+                                              # star_tracker.latency_s (the datasheet's)
+    calibrator.estimate_asymmetric_scale_factor: true  # per FOG, (k+ - k-) / 2
+    calibrator.asymmetric_scale_factor_prior_sigma_ppm: 1000.0  # [assumed] 1-sigma prior
+                                              # around zero
     diagnosis.mismatch_warn_deg_s: 3.0e-4     # |segment mismatch| of a channel for WARN
     diagnosis.mismatch_error_deg_s: 1.5e-3    # ... and for ERROR
     diagnosis.noise_warn_ratio: 1.5           # noise sigma / datasheet sigma for WARN

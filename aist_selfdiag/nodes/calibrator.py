@@ -63,6 +63,7 @@ from aist_selfdiag.onboard.noise_levels import GyroNoiseMeter
 from aist_selfdiag.onboard.nominal import (
     diagnosis_thresholds,
     fault_thresholds,
+    lsq_options,
     nominal_fog,
     nominal_star_tracker,
 )
@@ -102,7 +103,7 @@ class CalibratorNode(SimNode):
                    else self.timing.dt)
         lsq = LsqCalibrator(fog.nominal_axes, fog.arw_rad_rt_s, fog.bias_instability_rad_s,
                             fog.bias_correlation_time_s, st.sigma_cross_rad,
-                            st.sigma_about_rad, st.boresight_body)
+                            st.sigma_about_rad, st.boresight_body, **lsq_options(p))
         paper = PaperCalibrator(fog.nominal_axes, fog.arw_rad_rt_s,
                                 fog.bias_instability_rad_s, st.sigma_cross_rad,
                                 st.sigma_about_rad, st.boresight_body)
@@ -196,6 +197,11 @@ class CalibratorNode(SimNode):
 
     def _set_output_covariance(self) -> None:
         self.g_inv = g_inv = np.linalg.inv(self.applied.measurement_matrix)
+        # reading = G w + b + a |e.w| (a: the applied asymmetric scale factors, zero when
+        # unknown); the correction w = G^-1 (y - b - a |u|), u = e.G^-1 (y - b)
+        self.asym = self.applied.asymmetric_correction()
+        self.asym_on = bool(self.asym.any())
+        self.axes_applied = self.applied.axes_body
         sigma2 = self.sigma_datasheet ** 2
         if self.excluded:
             sigma2 = sigma2.copy()
@@ -212,8 +218,24 @@ class CalibratorNode(SimNode):
         out = reading.copy()
         w = self.lsq.reference_rate
         for j in self.excluded:
-            out[j] = self.applied.measurement_matrix[j] @ w + self.applied.bias_rad_s[j]
+            out[j] = (self.applied.measurement_matrix[j] @ w + self.applied.bias_rad_s[j]
+                      + self.asym[j] * abs(self.axes_applied[j] @ w))
         return out
+
+    def _body(self, used: np.ndarray) -> np.ndarray:
+        """The calibrated body rate (3,) of one used reading, rad/s."""
+        w = self.g_inv @ (used - self.applied.bias_rad_s)
+        if self.asym_on:
+            w = w - self.g_inv @ (self.asym * np.abs(self.axes_applied @ w))
+        return w
+
+    def _bodies(self, used: np.ndarray) -> np.ndarray:
+        """_body of each row (N, 3)."""
+        w = np.matmul(self.g_inv, (used - self.applied.bias_rad_s)[:, :, None])[:, :, 0]
+        if self.asym_on:
+            u = np.abs(np.matmul(self.axes_applied, w[:, :, None])[:, :, 0])
+            w = w - np.matmul(self.g_inv, (self.asym * u)[:, :, None])[:, :, 0]
+        return w
 
     def on_fault(self, fault: Fault, t: int) -> None:
         """A fault found at t: stop using the channel, say so on /diagnostics."""
@@ -467,7 +489,8 @@ class CalibratorNode(SimNode):
         out = ys.copy()
         w = self.lsq.reference_rate
         for j in self.excluded:
-            out[:, j] = self.applied.measurement_matrix[j] @ w + self.applied.bias_rad_s[j]
+            out[:, j] = (self.applied.measurement_matrix[j] @ w + self.applied.bias_rad_s[j]
+                         + self.asym[j] * abs(self.axes_applied[j] @ w))
         return out
 
     def _rest_block(self, ts: np.ndarray, ys: np.ndarray) -> None:
@@ -477,7 +500,7 @@ class CalibratorNode(SimNode):
         self.noise_meter.add_many(ys)
         self.guard.call(int(ts[0]), 'add_gyros', ts, ys, self.dt)
         used = self._used_rows(ys)
-        body = np.matmul(self.g_inv, (used - self.applied.bias_rad_s)[:, :, None])[:, :, 0]
+        body = self._bodies(used)
         self.monitor.add_gyros(ts, body, self.dt)
         self.done_gyro_ns = t_last
         self._star_since_gyro = False
@@ -506,7 +529,7 @@ class CalibratorNode(SimNode):
             self.follow_noise_levels(t)
         self.guard.call(t, 'add_gyro', t, reading, self.dt)
         used = self._used_reading(reading)
-        body = self.g_inv @ (used - self.applied.bias_rad_s)
+        body = self._body(used)
         self.monitor.add_gyro(t, body, self.dt)
         if self.publish_calibrated:
             self.publish_calibrated_rate(t, body)
@@ -792,7 +815,11 @@ def result_message(est: CalibrationEstimate, t: int, source: str, applied: bool)
         sigma_scale_factor_error=np.asarray(est.sigma_scale_factor_error, float),
         sigma_bias_rad_s=np.asarray(est.sigma_bias_rad_s, float),
         sigma_misalignment_rad=np.asarray(est.sigma_misalignment_rad, float).reshape(-1),
-        applied=applied)
+        applied=applied,
+        time_offset_s=float(est.time_offset_s),
+        sigma_time_offset_s=float(est.sigma_time_offset_s),
+        asymmetric_scale_factor=np.asarray(est.asymmetric_scale_factor, float),
+        sigma_asymmetric_scale_factor=np.asarray(est.sigma_asymmetric_scale_factor, float))
 
 
 def main() -> None:

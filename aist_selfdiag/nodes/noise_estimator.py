@@ -77,8 +77,11 @@ class NoiseEstimatorNode(SimNode):
         self.plans: list[tuple[int, int]] = []  # (start, end) ns of the plans received
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
         self.tracking = bool(p.get('calibrator.track_after_apply', True))
-        self.applied: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self.calibration = (fog.nominal_axes.copy(), np.zeros(3))  # identity: M, b
+        self.applied: dict[int, tuple[np.ndarray, ...]] = {}
+        # identity: M, b, the asymmetric scale factors a and the axes e_i (reading = M w + b
+        # + a |e.w|)
+        self.calibration = (fog.nominal_axes.copy(), np.zeros(3), np.zeros(3),
+                            fog.nominal_axes.copy())
         self.first_switch = True
         self.checkpoints: list[tuple[int, int]] = []
         self.finish_seqs: set[int] = set()
@@ -111,8 +114,11 @@ class NoiseEstimatorNode(SimNode):
     def on_calibration(self, msg: CalibrationResult) -> None:
         if msg.applied and msg.method == 'lsq':
             t = from_msg(msg.header.stamp)
+            a = np.asarray(msg.asymmetric_scale_factor, dtype=float)
             self.applied.setdefault(t, (np.asarray(msg.measurement_matrix).reshape(3, 3),
-                                        np.asarray(msg.bias_rad_s, dtype=float)))
+                                        np.asarray(msg.bias_rad_s, dtype=float),
+                                        np.where(np.isfinite(a), a, 0.0),
+                                        np.asarray(msg.axes_body, dtype=float).reshape(3, 3)))
             self.process()
 
     def on_rate(self, msg: Imu) -> None:
@@ -182,25 +188,27 @@ class NoiseEstimatorNode(SimNode):
             self.send_status('running', 0, t)
         self.fire_checkpoints()
 
-    def switch_calibration(self, t: int, new: tuple[np.ndarray, np.ndarray]) -> None:
+    def switch_calibration(self, t: int, new: tuple[np.ndarray, ...]) -> None:
         """The input's calibration changes after t.
 
         The first switch (identity to estimate): the filter ran on rates with the old
         calibration's errors, which its torque and inertia states partly absorbed, so the
         rate restarts and those states keep their estimates but take back their prior
         covariance (the wheel-momentum estimate is kept), and formula (11) starts again.
-        Later refreshes are small: the same reading r = M_old w_old + b_old = M_new w_new +
-        b_new, so the rate estimate is mapped through the change.
+        Later refreshes are small: the same reading r = M_old w_old + b_old + a_old |e_old.
+        w_old| = M_new w_new + b_new + a_new |e_new.w_new|, so the rate estimate is mapped
+        through the change (|e_new.w_new| taken at w_old: the change is second order).
         """
-        m_old, b_old = self.calibration
-        m_new, b_new = new
+        m_old, b_old, a_old, e_old = self.calibration
+        m_new, b_new, a_new, e_new = new
         if self.first_switch:
             self.first_switch = False
             self.filter.restart_rate(torque=True)
             self.filter.restart_noise()
         else:
             w_old = self.filter.x[:3].copy()
-            self.filter.x[:3] = np.linalg.solve(m_new, m_old @ w_old + b_old - b_new)
+            r = m_old @ w_old + b_old + a_old * np.abs(e_old @ w_old)
+            self.filter.x[:3] = np.linalg.solve(m_new, r - b_new - a_new * np.abs(e_new @ w_old))
         self.calibration = new
         if self.tracking:
             self.apply_ns.append((t // self.result_ns + 1) * self.result_ns)

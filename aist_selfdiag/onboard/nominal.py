@@ -45,6 +45,8 @@ class NominalStarTracker:
     sigma_about_rad: float              # 1-sigma about the boresight, rad
     rate_hz: float
     max_rate_rad_s: float               # no solution above this body rate
+    latency_s: float = 0.0              # stamp minus exposure mid-time, s
+    noise_rate_scale_rad_s: float = 0.0  # w_c of the noise law sigma_0 sqrt(1 + (|w|/w_c)^2)
 
 
 def nominal_fog(p: dict[str, Any]) -> NominalFog:
@@ -67,7 +69,28 @@ def nominal_star_tracker(p: dict[str, Any]) -> NominalStarTracker:
         sigma_about_rad=num(p, 'star_tracker.sigma_about_arcsec') * ARCSEC,
         rate_hz=num(p, 'star_tracker.rate_hz'),
         max_rate_rad_s=num(p, 'star_tracker.max_rate_deg_s') * DEG,
+        latency_s=num(p, 'star_tracker.latency_s'),
+        noise_rate_scale_rad_s=num(p, 'star_tracker.noise_rate_scale_deg_s') * DEG,
     )
+
+
+def lsq_options(p: dict[str, Any]) -> dict[str, Any]:
+    """The least-squares calibrator's keyword arguments beyond the datasheet noise: the
+    states beyond the twelve (switches and priors; the time offset's prior mean is the
+    datasheet latency) and the star tracker's noise law."""
+    st = nominal_star_tracker(p)
+    return {
+        'prior_sigma': {
+            'time_offset_s': num(p, 'calibrator.time_offset_prior_sigma_s'),
+            'asymmetric_scale_factor':
+                num(p, 'calibrator.asymmetric_scale_factor_prior_sigma_ppm') * 1e-6,
+        },
+        'time_offset_prior_s': st.latency_s,
+        'st_noise_rate_scale_rad_s': st.noise_rate_scale_rad_s,
+        'estimate_time_offset': bool(p['calibrator.estimate_time_offset']),
+        'estimate_asymmetric_scale_factor':
+            bool(p['calibrator.estimate_asymmetric_scale_factor']),
+    }
 
 
 def design_inertia(p: dict[str, Any]) -> np.ndarray:

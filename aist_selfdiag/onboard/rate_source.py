@@ -1,10 +1,12 @@
 """The body rate the attitude controller flies on, from the raw FOG readings.
 
 Before a calibration is applied it is the readings through the nominal axes,
-w = E0^-1 y; once one is applied, w = G^-1 (y - b) with that calibration's measurement
-matrix G and bias b (DESIGN 5: the calibration reaches the spacecraft). A channel that the
-fault checks find faulty is replaced by what the calibration in use expects of it from the
-star tracker's body rate: y_j = G_j w_st + b_j, w_st from the recent valid attitudes
+w = E0^-1 y; once one is applied, w = G^-1 (y - b - a |u|) with that calibration's
+measurement matrix G, bias b and asymmetric scale factors a (u_i = e_i.G^-1 (y - b), the
+rate along FOG i's axis; onboard.calibration.estimate.correct_rates) (DESIGN 5: the
+calibration reaches the spacecraft). A channel that the fault checks find faulty is
+replaced by what the calibration in use expects of it from the star tracker's body rate:
+y_j = G_j w_st + b_j + a_j |e_j.w_st|, w_st from the recent valid attitudes
 (onboard.calibration.AttitudeRate), so a stuck gyro does not remove the rate damping
 about its axis.
 
@@ -22,7 +24,7 @@ from collections import deque
 import numpy as np
 
 from aist_selfdiag.common.quaternion import check_quaternion
-from aist_selfdiag.onboard.calibration.estimate import AttitudeRate
+from aist_selfdiag.onboard.calibration.estimate import AttitudeRate, correct_rates
 from aist_selfdiag.onboard.faults import Fault, FaultDetector
 
 
@@ -44,15 +46,25 @@ class BodyRateSource:
         self._recent: deque[tuple[int, list[float]]] = deque()  # valid fixes, last window
         self.matrix = self.nominal_axes.copy()  # G in use
         self.bias = np.zeros(3)                 # b in use, rad/s
+        self.asym = np.zeros(3)                 # a in use (asymmetric scale factors)
+        self.axes = self.nominal_axes.copy()    # e_i in use (rows), for |u|
         self._g_inv = np.linalg.inv(self.matrix)
         self.applied_ns: int | None = None      # stamp of the calibration in use
         self.excluded: dict[int, Fault] = {}    # channel -> the fault that withdrew it
         self.replace_faulty = bool(replace_faulty)
 
-    def apply(self, measurement_matrix: np.ndarray, bias_rad_s: np.ndarray, t_ns: int) -> None:
-        """Fly on this calibration from now on (reading = G w + b)."""
+    def apply(self, measurement_matrix: np.ndarray, bias_rad_s: np.ndarray, t_ns: int,
+              asymmetric_scale_factor: np.ndarray | None = None,
+              axes_body: np.ndarray | None = None) -> None:
+        """Fly on this calibration from now on (reading = G w + b + a |e.w|; a NaN or None
+        asymmetric factor counts as zero, axes_body (3, 3) rows e_i default the nominal)."""
         self.matrix = np.asarray(measurement_matrix, dtype=float).reshape(3, 3)
         self.bias = np.asarray(bias_rad_s, dtype=float).reshape(3)
+        a = np.zeros(3) if asymmetric_scale_factor is None else np.asarray(
+            asymmetric_scale_factor, dtype=float).reshape(3)
+        self.asym = np.where(np.isfinite(a), a, 0.0)
+        self.axes = (self.nominal_axes.copy() if axes_body is None
+                     else np.asarray(axes_body, dtype=float).reshape(3, 3))
         self._g_inv = np.linalg.inv(self.matrix)
         self.applied_ns = int(t_ns)
 
@@ -79,8 +91,9 @@ class BodyRateSource:
             y = y.copy()
             w_st = self.reference.rate
             for j in self.excluded:
-                y[j] = self.matrix[j] @ w_st + self.bias[j]
-        return self._g_inv @ (y - self.bias), found
+                y[j] = self.matrix[j] @ w_st + self.bias[j] + self.asym[j] * abs(
+                    self.axes[j] @ w_st)
+        return correct_rates(self._g_inv, self.bias, self.asym, self.axes, y), found
 
     def _withdraw(self, faults: list[Fault]) -> None:
         for f in faults:

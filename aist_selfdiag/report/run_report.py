@@ -34,7 +34,12 @@ STREAM_TOPICS = {
 
 
 def calibration_dict(msg: Any) -> dict[str, Any]:
-    """A /calibration/result message in the CAL shape of report.json / calibration.json."""
+    """A /calibration/result message in the CAL shape of report.json / calibration.json.
+
+    The states beyond the twelve (time_offset_s, asymmetric_scale_factor, and their sigma)
+    are added keys, present when the message has them and the method estimates them: a
+    message recorded before they existed (a bag's own older definition) gives the twelve
+    alone; one held at its prior mean (sigma 0) is listed under 'fixed'."""
     def lst(a, shape=None):
         arr = np.asarray(a, dtype=float)
         if shape:
@@ -58,6 +63,17 @@ def calibration_dict(msg: Any) -> dict[str, Any]:
             'misalignment_rad': lst(msg.sigma_misalignment_rad, (3, 2)),
         },
     }
+    if hasattr(msg, 'time_offset_s'):
+        tau, s_tau = float(msg.time_offset_s), float(msg.sigma_time_offset_s)
+        a = np.asarray(msg.asymmetric_scale_factor, dtype=float)
+        s_a = np.asarray(msg.sigma_asymmetric_scale_factor, dtype=float)
+        if math.isfinite(s_tau) or np.isfinite(s_a).any():  # the method has the states
+            out['time_offset_s'] = _clean(tau)
+            out['asymmetric_scale_factor'] = lst(a)
+            out['sigma']['time_offset_s'] = _clean(s_tau)
+            out['sigma']['asymmetric_scale_factor'] = lst(s_a)
+            out['fixed'] = ((['time_offset_s'] if s_tau == 0.0 else [])
+                            + (['asymmetric_scale_factor'] if np.all(s_a == 0.0) else []))
     out['not_estimated'] = not_estimated(out)
     return out
 
@@ -69,6 +85,11 @@ def not_estimated(cal: dict[str, Any]) -> list[str]:
         names += [f'{key}[{i}]' for i, v in enumerate(cal[key]) if v is None]
     for i, row in enumerate(cal['misalignment_rad']):
         names += [f'misalignment_rad[{i}][{j}]' for j, v in enumerate(row) if v is None]
+    if 'time_offset_s' in cal and cal['time_offset_s'] is None:
+        names.append('time_offset_s')
+    if 'asymmetric_scale_factor' in cal:
+        names += [f'asymmetric_scale_factor[{i}]'
+                  for i, v in enumerate(cal['asymmetric_scale_factor']) if v is None]
     return names
 
 
@@ -81,11 +102,17 @@ def _stamp_s(h) -> float:
 
 
 def errors_against_truth(cal: dict[str, Any], truth: dict[str, Any]) -> dict[str, Any]:
-    """Estimate minus truth, with |error| / sigma, per parameter."""
+    """Estimate minus truth, with |error| / sigma, per parameter (the time offset against
+    the drawn star-tracker latency)."""
     out: dict[str, Any] = {}
-    for key in ('scale_factor_error', 'bias_rad_s', 'misalignment_rad'):
+    keys = [k for k in ('scale_factor_error', 'bias_rad_s', 'misalignment_rad',
+                        'time_offset_s', 'asymmetric_scale_factor') if k in cal]
+    for key in keys:
+        true_key = 'star_tracker_latency_s' if key == 'time_offset_s' else key
+        if true_key not in truth:
+            continue
         est = np.asarray(_nan(cal[key]), dtype=float)
-        tru = np.asarray(truth[key], dtype=float)
+        tru = np.asarray(truth[true_key], dtype=float)
         sig = np.asarray(_nan(cal['sigma'][key]), dtype=float)
         err = est - tru
         out[key] = {'error': _lists(err), 'sigma': _lists(sig),
@@ -100,6 +127,8 @@ def _nan(a):
 
 
 def _lists(a: np.ndarray):
+    if np.ndim(a) == 0:
+        return _clean(float(a))
     return [_clean(x) if np.ndim(x) == 0 else [_clean(y) for y in x] for x in a.tolist()]
 
 
@@ -365,6 +394,10 @@ ESTIMATE_ROWS = (('scale factor error (ppm)', 'scale_factor_error', 1e6, None),
                  ('bias (deg/h)', 'bias_rad_s', RAD2DEG * 3600.0, None),
                  ('alpha (arcsec)', 'misalignment_rad', RAD2DEG * 3600.0, 0),
                  ('beta (arcsec)', 'misalignment_rad', RAD2DEG * 3600.0, 1))
+# The states beyond the twelve: (label, key, scale, the truth's key); shown for the methods
+# that have them (lsq), the time offset (one value) in the first column.
+NEW_STATE_ROWS = (('time offset (ms)', 'time_offset_s', 1e3, 'star_tracker_latency_s'),
+                  ('asym SF (ppm)', 'asymmetric_scale_factor', 1e6, 'asymmetric_scale_factor'))
 
 
 def estimate_rows(cal: dict[str, Any], columns: tuple[str, str, str],
@@ -381,6 +414,18 @@ def estimate_rows(cal: dict[str, Any], columns: tuple[str, str, str],
                 est, sig = pick(cal[method][key]), pick(cal[method]['sigma'][key])
                 lines.append(f"{method + ' ' + label:<32}" + ''.join(
                     _pm(e, s_, k) for e, s_ in zip(est, sig)))
+    for label, key, k, true_key in NEW_STATE_ROWS:
+        methods = [m for m in ('paper', 'lsq') if key in cal.get(m, {})]
+        if not methods:
+            continue
+        if truth is not None and true_key in truth:
+            vals = np.atleast_1d(np.asarray(truth[true_key], dtype=float))
+            lines.append(f"{'truth ' + label:<32}" + ''.join(f'{v * k:17.2f}' for v in vals))
+        for method in methods:
+            est, sig = cal[method][key], cal[method]['sigma'][key]
+            est, sig = (est, sig) if isinstance(est, list) else ([est], [sig])
+            lines.append(f"{method + ' ' + label:<32}" + ''.join(
+                _pm(e, s_, k) for e, s_ in zip(est, sig)))
     return lines
 
 
@@ -389,6 +434,8 @@ def _pm(e, s, k) -> str:
         return f"{'not estimated':>17}"
     if s is None:
         return f'{e * k:17.2f}'
+    if s == 0.0:  # held at its prior mean, not estimated
+        return f'{e * k:9.2f} fixed'.rjust(17)
     return f'{e * k:10.2f} ±{s * k:5.2f}'.rjust(17)
 
 
@@ -454,6 +501,14 @@ def markdown(report: dict[str, Any], figures: list[Path], out: Path) -> str:
             for j, ang in enumerate(('alpha', 'beta')):
                 lines.append(f'| {method} | {ang} | ' + ' | '.join(
                     f'{row[j]:.2f}' if row[j] is not None else '-' for row in r) + ' |')
+            if 'time_offset_s' in e:
+                v = e['time_offset_s']['error_over_sigma']
+                lines.append(f'| {method} | time_offset_s | '
+                             + (f'{v:.2f}' if v is not None else '-') + ' | | |')
+            if 'asymmetric_scale_factor' in e:
+                r = e['asymmetric_scale_factor']['error_over_sigma']
+                lines.append(f'| {method} | asymmetric_scale_factor | ' + ' | '.join(
+                    f'{v:.2f}' if v is not None else '-' for v in r) + ' |')
         lines.append('')
     if figures:
         lines += ['## Figures', '']

@@ -602,7 +602,8 @@ class ReplayRun:
 def nothing_estimated(doc: dict[str, Any]) -> str:
     """Why no parameter of either method came out of a replay ('' when some did)."""
     cals = doc['calibration'].values()
-    if any(len(c['not_estimated']) < 12 for c in cals):
+    twelve = ('scale_factor_error[', 'bias_rad_s[', 'misalignment_rad[')
+    if any(sum(n.startswith(twelve) for n in c['not_estimated']) < 12 for c in cals):
         return ''
     withdrawn = sorted({f['channel'] for f in doc['faults'] if f['channel'] is not None})
     if withdrawn == [1, 2, 3]:

@@ -60,6 +60,7 @@ POSITIVE = (
     'plant.disturbances.drag_area_m2', 'plant.disturbances.drag_coefficient',
     'plant.disturbances.srp_area_m2', 'noise.disturbance_time_s', 'noise.disturbance_angle_rad',
     'noise.wheel_friction_band_nms', 'noise.momentum_sigma_nms',
+    'calibrator.time_offset_prior_sigma_s', 'calibrator.asymmetric_scale_factor_prior_sigma_ppm',
 )
 NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
                 'star_tracker.latency_s', 'star_tracker.noise_rate_scale_deg_s',

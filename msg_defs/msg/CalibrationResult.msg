@@ -15,3 +15,9 @@ float64[3] sigma_scale_factor_error
 float64[3] sigma_bias_rad_s
 float64[6] sigma_misalignment_rad
 bool applied                      # true once /fog/imu_calibrated uses this estimate
+# States beyond the twelve (lsq; NaN when the method has none or the data did not observe
+# them; a group held at its prior mean, not estimated, has sigma 0):
+float64 time_offset_s                   # star-tracker stamp minus exposure mid-time, s
+float64 sigma_time_offset_s
+float64[3] asymmetric_scale_factor      # a_i = (k+_i - k-_i) / 2: reading_i + a_i |e_i.w|
+float64[3] sigma_asymmetric_scale_factor
