@@ -107,6 +107,10 @@ class CalibrationEstimate:
         """Names of the parameters the data did not observe, e.g. 'misalignment_rad[2][0]'."""
         out = []
         for key, mask in self.observed().items():
+            if np.ndim(mask) == 0:  # a single value: the time offset
+                if not bool(mask):
+                    out.append(key)
+                continue
             for idx in zip(*np.nonzero(~mask)):
                 out.append(key + "".join(f"[{int(i)}]" for i in idx))
         return out
