@@ -67,10 +67,12 @@ def small_plan() -> list[PlanItem]:
 
 
 def make_run(seed: int, fog: FogParams, gyro_hz: float, st_hz: float,
-             plan: Sequence[PlanItem], hold0_s: float) -> dict:
-    """plant.synthetic.synthetic_run with the default star tracker."""
-    return synthetic_run(seed, fog, StarTrackerParams(), gyro_hz=gyro_hz, st_hz=st_hz,
-                         plan=plan, hold0_s=hold0_s)
+             plan: Sequence[PlanItem], hold0_s: float,
+             st: StarTrackerParams | None = None) -> dict:
+    """plant.synthetic.synthetic_run, by default with the default star tracker (no latency,
+    a noise that does not grow with the rate)."""
+    return synthetic_run(seed, fog, StarTrackerParams() if st is None else st,
+                         gyro_hz=gyro_hz, st_hz=st_hz, plan=plan, hold0_s=hold0_s)
 
 
 # --- streams and writing -------------------------------------------------------------------
@@ -186,14 +188,17 @@ def sample_variance(fog: FogParams, gyro_hz: float) -> float:
 def write_foreign_bag(path: str | Path, seed: int, fog: FogParams, gyro_hz: float = 50.0,
                       st_hz: float = 8.0, imu_topic: str = IMU_TOPIC,
                       attitude_topic: str = ATTITUDE_TOPIC,
-                      plan: Sequence[PlanItem] | None = None, hold0_s: float = 90.0) -> dict:
-    """A bag like another tool's: turns about X, Y, Z (foreign_plan), no phase topic.
+                      plan: Sequence[PlanItem] | None = None, hold0_s: float = 90.0,
+                      st: StarTrackerParams | None = None) -> dict:
+    """A bag like another tool's: turns about X, Y, Z (foreign_plan), no phase topic; st:
+    the star tracker (default: make_run's).
 
     Returns the truth of the synthetic run (scale_factor_error, bias_rad_s,
-    misalignment_rad, axes_body, measurement_matrix).
+    misalignment_rad, axes_body, measurement_matrix, asymmetric_scale_factor,
+    time_offset_s).
     """
     run = make_run(seed, fog, gyro_hz, st_hz, foreign_plan() if plan is None else plan,
-                   hold0_s)
+                   hold0_s, st)
     write_streams(Path(path), run_streams(run, seed, imu_topic, attitude_topic),
                   var=sample_variance(fog, gyro_hz))
     return run['truth']

@@ -6,6 +6,7 @@ import json
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import bag_factory
@@ -13,6 +14,8 @@ import numpy as np
 import pytest
 from conftest import ROOT, RUN_ALL, run_all
 
+from aist_selfdiag.plant.star_tracker import StarTrackerParams
+from aist_selfdiag.plant.synthetic import out_and_back_plan
 from aist_selfdiag.runtime.processes import DomainLease
 
 TOPICS = ('--imu-topic', bag_factory.IMU_TOPIC, '--attitude-topic', bag_factory.ATTITUDE_TOPIC)
@@ -67,6 +70,34 @@ def test_foreign_bag_every_estimate_within_three_sigma(tmp_path):
         assert np.all(np.abs(err) <= 3 * sig), (key, err / sig)
     # the defaults differ from this bag's errors: a default-biased result would fail above
     assert not np.allclose(_flat(truth['scale_factor_error']), [1.5e-3, -1.0e-3, 2.5e-3])
+
+
+def test_foreign_bag_replays_to_its_injected_latency(tmp_path):
+    """Another tool's bag (its own topic names, a 40 Hz gyro, a 6 Hz star tracker whose
+    stamps lag the exposures by 25 ms, its noise growing with the rate by the datasheet
+    law, asymmetric scale factors): the replay's time offset lies within 3 sigma of 25 ms,
+    from a prior of the datasheet's 40 ms +- 20 ms (so the data decided: sigma far below
+    the prior), and every asymmetric factor within 3 sigma. About 340 s of data."""
+    fog = replace(bag_factory.foreign_fog(40.0), asymmetric_scale_factor=np.array(
+        [-6e-5, 4e-5, 5e-5]))
+    st = StarTrackerParams(latency_s=0.025, noise_rate_scale_rad_s=math.radians(1.0))
+    plan = out_and_back_plan(angle_deg=30.0, rate_deg_s=1.0, accel_deg_s2=0.5, dwell_s=20.0)
+    bag = tmp_path / 'latency_bag'
+    truth = bag_factory.write_foreign_bag(bag, seed=5, fog=fog, gyro_hz=40.0, st_hz=6.0,
+                                          imu_topic='/gnc/gyro', attitude_topic='/gnc/st_q',
+                                          plan=plan, hold0_s=40.0, st=st)
+    assert truth['time_offset_s'] == 0.025
+    proc, doc = replay(bag, tmp_path / 'out', '--imu-topic', '/gnc/gyro',
+                       '--attitude-topic', '/gnc/st_q')
+    assert proc.returncode == 0, proc.stderr
+    assert abs(doc['gyro_hz'] - 40.0) < 0.5 and abs(doc['attitude_hz'] - 6.0) < 0.1
+    lsq = doc['calibration']['lsq']
+    tau, s_tau = lsq['time_offset_s'], lsq['sigma']['time_offset_s']
+    assert s_tau < 0.1 * 0.02, s_tau
+    assert abs(tau - 0.025) <= 3 * s_tau, (tau, s_tau)
+    a, s_a = _flat(lsq['asymmetric_scale_factor']), _flat(lsq['sigma']['asymmetric_scale_factor'])
+    assert np.all(np.abs(a - truth['asymmetric_scale_factor']) <= 3 * s_a), (a, s_a)
+    assert lsq['fixed'] == []
 
 
 ERROR_CASES = [name for name in bag_factory.CASES
