@@ -1,12 +1,15 @@
 #!/usr/bin/env python3
 """The least-squares estimates against the truth with the states beyond the twelve on and off.
 
-Runs the scenario twice with the same seed: 'on' with the defaults (the time offset and the
-asymmetric scale factors estimated), 'off' with calibrator.estimate_time_offset and
-calibrator.estimate_asymmetric_scale_factor false (the time offset held at the datasheet
-latency, the asymmetric factors at zero), then prints a Markdown table per parameter:
-truth, each run's estimate +- 1 sigma and its error over its own sigma (signed). From runs
-already made, give LABEL=DIR pairs instead (each DIR a run's output with report.json).
+Runs the scenario three times with the same seed (the same truth):
+- 'on': the defaults (the time offset and the asymmetric scale factors estimated);
+- 'off': calibrator.estimate_time_offset and calibrator.estimate_asymmetric_scale_factor
+  false: the time offset held at the datasheet latency, the asymmetric factors at zero;
+- 'none': off, and calibrator.time_offset_prior_from_datasheet false: the time offset held
+  at zero, i.e. neither effect modelled (the twelve alone);
+then prints a Markdown table per parameter: truth, each run's estimate +- 1 sigma and its
+error over its own sigma (signed). From runs already made, give LABEL=DIR pairs instead
+(each DIR a run's output with report.json).
 
     python scripts/new_states_table.py --run /tmp/states --scenario paper --seed 1
     python scripts/new_states_table.py on=/tmp/states/on off=/tmp/states/off
@@ -25,12 +28,14 @@ ROOT = Path(__file__).resolve().parent.parent
 RUN_ALL = ROOT / 'scripts' / 'run_all.py'
 DEG_H = math.pi / 180.0 / 3600.0
 ARCSEC = math.pi / 180.0 / 3600.0
-OFF_PARAMS = """\
+OFF = """\
 /**:
   ros__parameters:
     calibrator.estimate_time_offset: false
     calibrator.estimate_asymmetric_scale_factor: false
 """
+VARIANTS = {'on': None, 'off': OFF,
+            'none': OFF + '    calibrator.time_offset_prior_from_datasheet: false\n'}
 # (row label, CAL key, index path, unit divisor, truth key)
 ROWS = (
     [(f'scale factor error {i + 1} (ppm)', 'scale_factor_error', (i,), 1e-6,
@@ -94,13 +99,17 @@ def table(runs: dict[str, dict]) -> str:
     return '\n'.join(lines)
 
 
-def run_pair(out: Path, scenario: str, seed: int, knowledge: str) -> dict[str, Path]:
-    """The two runs (on, off) into out/on and out/off."""
+def run_variants(out: Path, scenario: str, seed: int, knowledge: str) -> dict[str, Path]:
+    """The runs of VARIANTS into out/LABEL."""
     out.mkdir(parents=True, exist_ok=True)
-    off_params = out / 'states_off.yaml'
-    off_params.write_text(OFF_PARAMS)
-    dirs = {'on': out / 'on', 'off': out / 'off'}
-    for label, extra in (('on', []), ('off', ['--params', str(off_params)])):
+    dirs = {}
+    for label, text in VARIANTS.items():
+        dirs[label] = out / label
+        extra = []
+        if text is not None:
+            params = out / f'states_{label}.yaml'
+            params.write_text(text)
+            extra = ['--params', str(params)]
         cmd = [sys.executable, str(RUN_ALL), '--scenario', scenario, '--seed', str(seed),
                '--knowledge', knowledge, '--out', str(dirs[label]), '--no-progress', *extra]
         print(f'new_states_table.py: {" ".join(cmd[1:])}', file=sys.stderr)
@@ -114,13 +123,13 @@ def run_pair(out: Path, scenario: str, seed: int, knowledge: str) -> dict[str, P
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('runs', nargs='*', help='LABEL=DIR of finished runs (report.json)')
-    ap.add_argument('--run', type=Path, help='make the on and off runs into this folder')
+    ap.add_argument('--run', type=Path, help='make the on, off and none runs into this folder')
     ap.add_argument('--scenario', default='paper')
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--knowledge', default='realistic', choices=('realistic', 'ideal'))
     args = ap.parse_args(argv)
     if args.run is not None:
-        dirs = run_pair(args.run, args.scenario, args.seed, args.knowledge)
+        dirs = run_variants(args.run, args.scenario, args.seed, args.knowledge)
     elif args.runs:
         dirs = {}
         for item in args.runs:

@@ -22,10 +22,12 @@ from aist_selfdiag.bag.streams import read_streams
 from aist_selfdiag.bag.types import msg_dir
 from aist_selfdiag.onboard.calibration import LsqCalibrator
 from aist_selfdiag.onboard.calibration.estimate import NOT_ESTIMATED_FRACTION, correct_rates
+from aist_selfdiag.onboard.nominal import lsq_options
 from aist_selfdiag.plant.fog import FogModel, datasheet_defaults, measurement_matrix
 from aist_selfdiag.plant.star_tracker import StarTrackerParams
 from aist_selfdiag.plant.synthetic import feed, out_and_back_plan, synthetic_run
 from aist_selfdiag.report.run_report import calibration_dict, errors_against_truth, estimate_rows
+from aist_selfdiag.runtime.config import load_params
 
 DEG = math.pi / 180.0
 ASYM = np.array([5e-5, -4e-5, 6e-5])  # (k+ - k-) / 2: 100, 80, 120 ppm apart
@@ -60,6 +62,28 @@ def normalised_errors(est, truth) -> np.ndarray:
         [est.sigma_time_offset_s], est.sigma_asymmetric_scale_factor,
         est.sigma_scale_factor_error, est.sigma_bias_rad_s, est.sigma_misalignment_rad.ravel()])
     return err / sig
+
+
+def test_options_come_from_the_nominal_parameters():
+    """The prior mean is the datasheet latency (never a drawn truth.* value), zero when the
+    calibrator is not told it; the switches and priors as given."""
+    p = load_params()
+    opts = lsq_options(p)
+    assert opts['time_offset_prior_s'] == p['star_tracker.latency_s'] == 0.040
+    assert opts['st_noise_rate_scale_rad_s'] == pytest.approx(
+        p['star_tracker.noise_rate_scale_deg_s'] * DEG)
+    assert opts['prior_sigma'] == {
+        'time_offset_s': p['calibrator.time_offset_prior_sigma_s'],
+        'asymmetric_scale_factor': p['calibrator.asymmetric_scale_factor_prior_sigma_ppm'] * 1e-6}
+    assert opts['estimate_time_offset'] and opts['estimate_asymmetric_scale_factor']
+    p.update({'calibrator.time_offset_prior_from_datasheet': False,
+              'calibrator.estimate_time_offset': False,
+              'truth.star_tracker.latency_s': 0.033})
+    opts = lsq_options(p)
+    assert opts['time_offset_prior_s'] == 0.0 and not opts['estimate_time_offset']
+    LsqCalibrator(FOG.nominal_axes, FOG.arw_rad_rt_s, FOG.bias_instability_rad_s,
+                  FOG.bias_correlation_time_s, ST.sigma_cross_rad, ST.sigma_about_rad,
+                  ST.boresight_body, **opts)  # accepted as they are
 
 
 def test_lsq_recovers_the_latency_and_the_asymmetric_scale_factors():

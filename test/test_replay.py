@@ -50,6 +50,11 @@ def test_replay_of_a_live_bag_gives_the_live_estimates(quick_seed7, tmp_path):
         for key in ('scale_factor_error', 'bias_rad_s', 'misalignment_rad'):
             x, y = _flat(a['sigma'][key]), _flat(b['sigma'][key])
             assert np.all(np.abs(x - y) <= 1e-9 * np.abs(x)), key
+    a, b = live['lsq'], doc['calibration']['lsq']  # the states beyond the twelve too
+    for key in ('time_offset_s', 'asymmetric_scale_factor'):
+        for x, y in ((_flat(a[key]), _flat(b[key])),
+                     (_flat(a['sigma'][key]), _flat(b['sigma'][key]))):
+            assert np.all(np.abs(x - y) <= 1e-9 * np.abs(x)), key
 
 
 def test_foreign_bag_every_estimate_within_three_sigma(tmp_path):

@@ -94,6 +94,8 @@
     calibrator.estimate_time_offset: true     # gyro-star-tracker time offset (stamp lag)
     calibrator.time_offset_prior_sigma_s: 0.02  # [assumed] 1-sigma prior around
                                               # star_tracker.latency_s (the datasheet's)
+    calibrator.time_offset_prior_from_datasheet: true  # false: prior mean zero, as for a
+                                              # calibrator not told the latency
     calibrator.estimate_asymmetric_scale_factor: true  # per FOG, (k+ - k-) / 2
     calibrator.asymmetric_scale_factor_prior_sigma_ppm: 1000.0  # [assumed] 1-sigma prior
                                               # around zero

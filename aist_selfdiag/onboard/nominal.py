@@ -77,7 +77,8 @@ def nominal_star_tracker(p: dict[str, Any]) -> NominalStarTracker:
 def lsq_options(p: dict[str, Any]) -> dict[str, Any]:
     """The least-squares calibrator's keyword arguments beyond the datasheet noise: the
     states beyond the twelve (switches and priors; the time offset's prior mean is the
-    datasheet latency) and the star tracker's noise law."""
+    datasheet latency, or zero with calibrator.time_offset_prior_from_datasheet false) and
+    the star tracker's noise law."""
     st = nominal_star_tracker(p)
     return {
         'prior_sigma': {
@@ -85,7 +86,8 @@ def lsq_options(p: dict[str, Any]) -> dict[str, Any]:
             'asymmetric_scale_factor':
                 num(p, 'calibrator.asymmetric_scale_factor_prior_sigma_ppm') * 1e-6,
         },
-        'time_offset_prior_s': st.latency_s,
+        'time_offset_prior_s': (st.latency_s if bool(
+            p['calibrator.time_offset_prior_from_datasheet']) else 0.0),
         'st_noise_rate_scale_rad_s': st.noise_rate_scale_rad_s,
         'estimate_time_offset': bool(p['calibrator.estimate_time_offset']),
         'estimate_asymmetric_scale_factor':
