@@ -99,6 +99,32 @@ def table(runs: dict[str, dict]) -> str:
     return '\n'.join(lines)
 
 
+def effects(runs: dict[str, dict]) -> str:
+    """Markdown table of what the runs flew on: the calibrated rate's largest per-turn mean
+    mismatch after apply (deg/s, per axis) and the star-tracker noise the calibrator
+    measured (formula (11) on its innovations) against the drawn truth."""
+    labels = list(runs)
+    truth = next(iter(runs.values()))['truth']
+    head = ['quantity', 'truth'] + labels
+    lines = ['| ' + ' | '.join(head) + ' |', '|' + ' --- |' * len(head)]
+    for i, axis in enumerate('XYZ'):
+        cells = [f'calibrated turn \\|mean\\| max {axis} (deg/s)', '-']
+        for k in labels:
+            v = runs[k].get('mismatch_deg_s', {}).get('calibrated', {}).get('turn_mean_abs_max')
+            cells.append('-' if not v or v[i] is None else f'{v[i]:.2e}')
+        lines.append('| ' + ' | '.join(cells) + ' |')
+    for name, key in (('across', 'cross'), ('about', 'about')):
+        true = truth.get(f'star_tracker_sigma_{key}_rad')
+        cells = [f'star-tracker σ {name} boresight in use (arcsec)',
+                 '-' if true is None else f'{true / ARCSEC:.3f}']
+        for k in labels:
+            v = runs[k].get('diagnostics', {}).get('star_tracker_values', {}).get(
+                f'sigma_{key}_in_use_arcsec')
+            cells.append('-' if v in (None, '') else f'{float(v):.3f}')
+        lines.append('| ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
 def run_variants(out: Path, scenario: str, seed: int, knowledge: str) -> dict[str, Path]:
     """The runs of VARIANTS into out/LABEL."""
     out.mkdir(parents=True, exist_ok=True)
@@ -149,6 +175,8 @@ def main(argv: list[str]) -> int:
     print(f"scenario {r['scenario']}, seed {r['seed']}, knowledge {r.get('knowledge')}; "
           'least-squares estimates\n')
     print(table(runs))
+    print()
+    print(effects(runs))
     return 0
 
 
