@@ -62,13 +62,13 @@ class LsqCalibrator:
     (a scale factor s_i + a_i for positive rates along the axis and s_i - a_i for negative
     ones), and the time offset tau, s: a star-tracker sample stamped t shows the attitude at
     t - tau (the stamp lags the exposure's mid-time), predicted as q(t) (x) exp(-w tau) with
-    w the body rate at t, so the attitude residual's sensitivity to tau is -w. The rest of
-    the model: the rows of G in each instrument frame, c_i = C_i^T (1 + dk_i) e_i = (1 + s_i,
-    m_i, n_i); to first order s = dk, m = alpha, n = beta. The reading is exactly linear in them,
-    so what one turn reveals before the other parameters are known is never linearised about
-    a wrong value (with (dk, alpha, beta) as states, the X turns would fix dk_1 to
-    (1 + dk_1) cos(alpha_1) cos(beta_1) - 1, a bias of ~2 ppm). estimate() maps them exactly to
-    (dk, alpha, beta), the covariance by the Jacobian.
+    w the body rate over the lag (_lag_rate), so the attitude residual's sensitivity to tau
+    is -w. The rest of the model: the rows of G in each instrument frame, c_i = C_i^T (1 +
+    dk_i) e_i = (1 + s_i, m_i, n_i); to first order s = dk, m = alpha, n = beta. The reading
+    is exactly linear in them, so what one turn reveals before the other parameters are
+    known is never linearised about a wrong value (with (dk, alpha, beta) as states, the X
+    turns would fix dk_1 to (1 + dk_1) cos(alpha_1) cos(beta_1) - 1, a bias of ~2 ppm).
+    estimate() maps them exactly to (dk, alpha, beta), the covariance by the Jacobian.
 
     Each gyro sample propagates the attitude, q <- q (x) exp(w dt), w = G^-1 (reading - b -
     a |u|) with u_i = e0_i.G^-1 (reading - b) (the rate along FOG i's nominal axis; the
@@ -78,9 +78,9 @@ class LsqCalibrator:
     q_st), H = [I, ..., -w (tau), ...] and its body-frame covariance R0 (1 + (|w| / w_c)^2)
     (the star tracker's noise law, w_c its datasheet rate scale; 0: constant), then folds the
     error estimate into q and the parameters (reset). The covariance is propagated only at
-    updates (and at
-    least every max_span_s). A star-tracker sample between two gyro stamps waits for the
-    next gyro sample, which is split at its time. The first valid one initialises q.
+    updates (and at least every max_span_s). A star-tracker sample between two gyro stamps
+    waits for the next gyro sample, which is split at its time. The first valid one
+    initialises q (carried forward by w tau at the first gyro sample, _first_rate).
 
     The bias is a random walk with the Gauss-Markov drive 2 sigma_bi^2 / tau (rad^2/s^3), so
     the estimate tracks b(t). Priors: zero mean, 1-sigma DEFAULT_PRIOR_SIGMA unless given
