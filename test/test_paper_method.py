@@ -275,3 +275,31 @@ def test_a_gap_over_a_large_turn_breaks_the_chain():
     est = cal.estimate()
     assert est.skipped.get("interval_st_gap") == 1
     assert est.intervals == len(run["segments"]) - 1
+
+
+def test_equations_covariance_stays_valid_when_the_noise_in_use_grows():
+    """The star-tracker noise the calibrator follows (formula (11) on the innovations) can
+    rise well above the one its closed intervals were weighted with, e.g. while an
+    unmodelled stamp latency inflates the innovations of the first turns. The covariance of
+    the equations must stay positive semidefinite: two adjacent holds share a sample whose
+    noise cancels in their sum, and that shared term taken at the noise now in use (2.5x)
+    made it indefinite (a negative variance, the run's calibrator stopped on it)."""
+    from aist_selfdiag.onboard.calibration.estimate import DEFAULT_PRIOR_SIGMA
+
+    run = synthetic_run(4, FOG, ST, 10.0, 5.0, out_and_back_plan(20.0, 1.0, 0.5, 5.0), 210.0)
+    segments = [("hold", 0.0, 200.0, np.zeros(3)), ("hold", 200.0, 210.0, np.zeros(3))]
+    cal = PaperCalibrator(FOG.nominal_axes, FOG.arw_rad_rt_s, FOG.bias_instability_rad_s,
+                          ST.sigma_cross_rad, ST.sigma_about_rad, ST.boresight_body)
+    for seg in segments + run["segments"][1:]:
+        cal.add_segment(*seg)
+    feed(run, cal)
+    for k_cross, k_about in ((2.5, 2.5), (4.0, 1.0), (1.0, 4.0)):
+        cal.set_noise(None, k_cross * ST.sigma_cross_rad, k_about * ST.sigma_about_rad)
+        for i in range(3):
+            _, _, cov_z, _, _ = cal._equations(list(cal._records), i,
+                                               DEFAULT_PRIOR_SIGMA["bias_rad_s"] ** 2,
+                                               DEFAULT_PRIOR_SIGMA["scale_factor_error"] ** 2)
+            eig = np.linalg.eigvalsh(cov_z)
+            assert eig.min() >= -1e-12 * eig.max(), (k_cross, k_about, i, eig)
+        est = cal.estimate()
+        assert np.all(np.isfinite(est.sigma_bias_rad_s) & (est.sigma_bias_rad_s > 0))

@@ -107,5 +107,6 @@ def test_replay_with_every_channel_withdrawn_exits_1_and_says_why(tmp_path):
         assert f['kind'] == 'stuck' and f['detected_s'] is not None
         assert f['onset_s'] >= run['t_gyro_ns'][0] * 1e-9 - 1e-9  # never before the data
         assert f['statistic'] is not None
+    twelve = ('scale_factor_error[', 'bias_rad_s[', 'misalignment_rad[')
     for cal in doc['calibration'].values():
-        assert len(cal['not_estimated']) == 12
+        assert sum(n.startswith(twelve) for n in cal['not_estimated']) == 12

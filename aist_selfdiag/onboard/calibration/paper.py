@@ -197,6 +197,7 @@ class _Record:
     d_first: np.ndarray  # (3, 3) row i: d y_i / d eps of the first sample, rad/rad
     d_last: np.ndarray  # (3, 3) the same for the last sample
     valid: np.ndarray = field(default_factory=lambda: np.ones(3))  # (3,) 1.0 / 0.0 per channel
+    st_sigma: tuple[float, float] = (0.0, 0.0)  # star-tracker 1-sigma (across, about) in var
 
 
 class PaperCalibrator:
@@ -389,7 +390,8 @@ class PaperCalibrator:
             if dots[j] < self._cos_tol:
                 return None, "slew_off_axis"
         return _Record(iv.kind, j, dt, phi, y, var, b.n - a.n, a.t_ns, b.t_ns,
-                       -self._e0 @ j_first, -self._e0 @ j_last, valid), ""
+                       -self._e0 @ j_first, -self._e0 @ j_last, valid,
+                       (self._st[0], self._st[1])), ""
 
     # --- samples ---------------------------------------------------------------------------
     def _anchor(self, t_ns: int, q: list[float]) -> None:
@@ -581,7 +583,12 @@ class PaperCalibrator:
         has_hold = t_h > 0.0
         present = den > 0.0
         # Adjacent intervals share a star-tracker sample (the end of one, the start of the
-        # next): the covariance of their y through it, in the rows they enter.
+        # next): the covariance of their y through it, in the rows they enter. Each y's
+        # variance took the star-tracker noise in use when its interval closed; the shared
+        # term takes the geometric mean of the two intervals' sigmas, R_c = R_1^1/2 R_2^1/2
+        # (one boresight frame), so that |cov| <= sqrt(var_1 var_2) however the measured
+        # noise moved in between (the noise now in use could exceed both and make Cov(z)
+        # indefinite).
         starts: dict[int, list[tuple[int, float, _Record]]] = {}
         ends: list[tuple[int, float, _Record]] = []
         for r in records:
@@ -595,9 +602,12 @@ class PaperCalibrator:
                 wt = (1.0 if float(self._e0[j] @ r.phi) >= 0.0 else -1.0) / den[j]
             starts.setdefault(r.t_first, []).append((row, wt, r))
             ends.append((row, wt, r))
+        boresight = self._st[2]
         for row, wt, r in ends:
             for row2, wt2, r2 in starts.get(r.t_last, ()):
-                c = wt * wt2 * float(r.d_last[i] @ self._r_st @ r2.d_first[i])
+                (c1, a1), (c2, a2) = r.st_sigma, r2.st_sigma
+                r_c = star_tracker_covariance(math.sqrt(c1 * c2), math.sqrt(a1 * a2), boresight)
+                c = wt * wt2 * float(r.d_last[i] @ r_c @ r2.d_first[i])
                 cov_z[row, row2] += c
                 cov_z[row2, row] += c
         if has_hold:
