@@ -1,7 +1,8 @@
 """Independent expectations for live runs, built from the bag's truth topics and the
 report's drawn truth with the FOG measurement model written out here (not the project's
-code): reading = (1 + dk_i) e_i . w + b_i + noise, so the raw mismatch through the
-nominal axes is E0^-1 (G w + b) - w plus noise.
+code): reading = (1 + dk_i) e_i . w + a_i |e_i . w| + b_i + noise (a_i the asymmetric
+scale factor), so the raw mismatch through the nominal axes is E0^-1 (G w + a |E w| + b) - w
+plus noise.
 """
 
 from __future__ import annotations
@@ -24,8 +25,9 @@ def predicted_raw_turn_means(bag, truth: dict, nominal_axes=np.eye(3)) -> dict:
     axes = np.asarray(truth['axes_body'], dtype=float)
     g = (1.0 + k)[:, None] * axes
     b = np.asarray(truth['bias_rad_s'], dtype=float)
+    a = np.asarray(truth.get('asymmetric_scale_factor', np.zeros(3)), dtype=float)
     e0_inv = np.linalg.inv(np.asarray(nominal_axes, dtype=float))
-    err = (w @ g.T + b) @ e0_inv.T - w
+    err = (w @ g.T + a * np.abs(w @ axes.T) + b) @ e0_inv.T - w
     out = {}
     for seg in s.phases:
         if seg['segment'] != 'slew':
