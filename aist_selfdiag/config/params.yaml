@@ -66,6 +66,9 @@
     star_tracker.sigma_cross_arcsec: 5.0      # [datasheet-class] 1-sigma across boresight
     star_tracker.sigma_about_arcsec: 30.0     # [datasheet-class] 1-sigma about boresight
     star_tracker.max_rate_deg_s: 2.0          # no valid output above this rate
+    star_tracker.latency_s: 0.040             # [datasheet-class] stamp minus exposure mid-time
+    star_tracker.noise_rate_scale_deg_s: 1.0  # [datasheet-class] noise law: sigma(w) =
+                                              # sigma_0 sqrt(1 + (|w| / this)^2); 0: constant
 
     # --- attitude controller -----------------------------------------------------------
     controller.natural_frequency_rad_s: 0.1   # [assumed] closed-loop bandwidth
@@ -86,6 +89,16 @@
                                               # every result period (follows bias wander)
     calibrator.diagnostics_period_s: 10.0     # /diagnostics
     calibrator.segment_history_s: 600.0       # how far back a segment may start
+    # States of the least-squares calibrator beyond the twelve; false holds a group at its
+    # prior mean (not estimated), for comparison.
+    calibrator.estimate_time_offset: true     # gyro-star-tracker time offset (stamp lag)
+    calibrator.time_offset_prior_sigma_s: 0.02  # [assumed] 1-sigma prior around
+                                              # star_tracker.latency_s (the datasheet's)
+    calibrator.time_offset_prior_from_datasheet: true  # false: prior mean zero, as for a
+                                              # calibrator not told the latency
+    calibrator.estimate_asymmetric_scale_factor: true  # per FOG, (k+ - k-) / 2
+    calibrator.asymmetric_scale_factor_prior_sigma_ppm: 1000.0  # [assumed] 1-sigma prior
+                                              # around zero
     diagnosis.mismatch_warn_deg_s: 3.0e-4     # |segment mismatch| of a channel for WARN
     diagnosis.mismatch_error_deg_s: 1.5e-3    # ... and for ERROR
     diagnosis.noise_warn_ratio: 1.5           # noise sigma / datasheet sigma for WARN
@@ -140,6 +153,8 @@
     # alpha_1, beta_1, alpha_2, beta_2, alpha_3, beta_3, rad (1-3 mrad) [assumed]
     plant.fog.misalignment_rad: [1.0e-3, -1.5e-3, 2.0e-3, 1.0e-3, -2.5e-3, 3.0e-3]
     plant.fog.bias_deg_h: [2.0, -3.0, 4.0]                     # [datasheet-class] 2-4 deg/h
+    # (k+ - k-) / 2 per FOG: scale factors 100, 80, 120 ppm apart for the two senses [assumed]
+    plant.fog.asymmetric_scale_factor: [5.0e-5, -4.0e-5, 6.0e-5]
     # Wheels (realistic profile): friction opposing the wheel's spin, and the reported
     # momentum from wheel-speed sensing (noise, quantisation) [assumed]
     plant.wheels.friction_coulomb_nm: 2.0e-4        # N m, Coulomb part (smoothed near zero)
@@ -167,3 +182,4 @@
     dispersion.fog_arw_rel: 0.2                    # 1-sigma relative, ARW off the datasheet
     dispersion.fog_bias_instability_rel: 0.2       # 1-sigma relative, off the datasheet
     dispersion.star_tracker_noise_rel: 0.2         # 1-sigma relative, both noise terms
+    dispersion.star_tracker_latency_s: 0.005       # 1-sigma, s, around star_tracker.latency_s
