@@ -4,9 +4,11 @@ A run record (runtime.campaign) carries ``calibration`` {method: estimates with 
 and ``truth`` (the run's own drawn truth), in the shapes of report.json. Errors are the
 estimate minus that run's truth. The runs report a sigma per parameter and no
 covariance, so NEES is e^T C^-1 e with C the diagonal of the reported variances: for an
-honest estimator its mean over runs is the number of parameters (12), whatever their
-correlations; the 95 % interval quoted for that mean (chi-square with 12 N degrees of
-freedom, over N) holds for independent parameters, and correlated errors widen it.
+honest estimator its mean over runs is the number of parameters it estimated (12, or 16
+with the least squares' time offset and asymmetric scale factors), whatever their
+correlations; the 95 % interval quoted for that mean (chi-square with that number times N
+degrees of freedom, over N) holds for independent parameters, and correlated errors
+widen it.
 """
 
 from __future__ import annotations
@@ -18,18 +20,24 @@ from typing import Any
 import numpy as np
 
 METHODS = ('lsq', 'paper')
+# (record key, unit, factor from SI to unit, key of the truth). The last two are the least
+# squares' time offset and asymmetric scale factors: the paper method has none, and records
+# made before they existed have none either; both show as not estimated.
 PARAMETERS = (
-    ('scale_factor_error', 'ppm', 1e6),
-    ('bias_rad_s', 'deg/h', 180.0 / np.pi * 3600.0),
-    ('misalignment_rad', 'arcsec', 180.0 / np.pi * 3600.0),
+    ('scale_factor_error', 'ppm', 1e6, 'scale_factor_error'),
+    ('bias_rad_s', 'deg/h', 180.0 / np.pi * 3600.0, 'bias_rad_s'),
+    ('misalignment_rad', 'arcsec', 180.0 / np.pi * 3600.0, 'misalignment_rad'),
+    ('time_offset_s', 'ms', 1e3, 'star_tracker_latency_s'),
+    ('asymmetric_scale_factor', 'ppm', 1e6, 'asymmetric_scale_factor'),
 )
 COLORS = {'lsq': 'tab:blue', 'paper': 'tab:orange'}
 
 
 def parameter_names() -> list[tuple[str, str, float]]:
-    """The twelve (name, unit, factor from SI to unit) in the order of the arrays below."""
+    """Every (name, unit, factor from SI to unit) in the order of the arrays below: the
+    twelve, the time offset and the three asymmetric scale factors."""
     out = []
-    for key, unit, k in PARAMETERS:
+    for key, unit, k, _truth in PARAMETERS:
         out += [(name, unit, k) for name in _names(key)]
     return out
 
@@ -37,7 +45,9 @@ def parameter_names() -> list[tuple[str, str, float]]:
 def _names(key: str) -> list[str]:
     if key == 'misalignment_rad':
         return [f'{a}_{i}' for i in (1, 2, 3) for a in ('alpha', 'beta')]
-    short = {'scale_factor_error': 'dk', 'bias_rad_s': 'b'}[key]
+    if key == 'time_offset_s':
+        return ['tau']
+    short = {'scale_factor_error': 'dk', 'bias_rad_s': 'b', 'asymmetric_scale_factor': 'a'}[key]
     return [f'{short}_{i}' for i in (1, 2, 3)]
 
 
@@ -49,20 +59,29 @@ def _flat(x: Any) -> np.ndarray:
     return np.asarray(nan(x), dtype=float).reshape(-1)
 
 
+def _values(d: dict[str, Any], key: str, n: int) -> np.ndarray:
+    """d[key] flattened to n values; NaN where absent or null."""
+    out = _flat(d.get(key)) if d.get(key) is not None else np.full(n, np.nan)
+    return out if out.size == n else np.full(n, np.nan)
+
+
 def errors_and_sigmas(records: list[dict[str, Any]], method: str
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """(errors, sigmas), each (runs, 12) in SI units; NaN where not estimated."""
+    """(errors, sigmas), each (runs, parameters) in SI units; NaN where not estimated (a
+    sigma of 0 is a parameter held, not estimated)."""
     err, sig = [], []
     for r in records:
         cal = r['calibration'][method]
-        e = np.concatenate([_flat(cal[key]) - _flat(r['truth'][key])
-                            for key, _u, _k in PARAMETERS])
-        s = np.concatenate([_flat(cal['sigma'][key]) for key, _u, _k in PARAMETERS])
+        e = np.concatenate([_values(cal, key, len(_names(key)))
+                            - _values(r['truth'], truth, len(_names(key)))
+                            for key, _u, _k, truth in PARAMETERS])
+        s = np.concatenate([_values(cal.get('sigma', {}), key, len(_names(key)))
+                            for key, _u, _k, _t in PARAMETERS])
         bad = ~(np.isfinite(e) & np.isfinite(s) & (s > 0))
         e[bad], s[bad] = np.nan, np.nan
         err.append(e)
         sig.append(s)
-    shape = (len(records), 12)
+    shape = (len(records), len(parameter_names()))
     return np.array(err).reshape(shape), np.array(sig).reshape(shape)
 
 
@@ -205,7 +224,7 @@ def _figure(size=(8.0, 4.5)):
 
 
 def figure_normalised_errors(records: list[dict[str, Any]], path: Path, title: str) -> Path:
-    """Histogram of error / reported sigma of all twelve parameters, per method, against
+    """Histogram of error / reported sigma of every estimated parameter, per method, against
     the standard normal density."""
     fig = _figure()
     ax = fig.add_subplot()
@@ -256,22 +275,28 @@ def figure_sweep(name: str, values: list[Any], per_value: list[dict[str, Any]], 
                  title: str) -> Path:
     """Per parameter: the error spread (solid) and the mean reported sigma (dashed) of each
     method against the swept value."""
-    fig = _figure((12.0, 11.0))
-    axes = fig.subplots(4, 3).reshape(-1)
+    names = parameter_names()
+    n_rows = -(-len(names) // 3)
+    fig = _figure((12.0, 2.75 * n_rows))
+    axes = fig.subplots(n_rows, 3).reshape(-1)
+    for ax in axes[len(names):]:
+        ax.set_visible(False)
     x = np.asarray([float(v) for v in values])
-    for j, (pname, unit, _k) in enumerate(parameter_names()):
+    for j, (pname, unit, _k) in enumerate(names):
         ax = axes[j]
         for m in METHODS:
             if not all(m in s for s in per_value):
                 continue
             rows = [s[m]['rows'][j] for s in per_value]
+            if not any(r['n'] for r in rows):
+                continue  # not estimated by this method
             ax.plot(x, [r['std'] for r in rows], 'o-', color=COLORS[m], label=f'{m} spread')
             ax.plot(x, [r['mean_sigma'] for r in rows], 'x--', color=COLORS[m],
                     label=f'{m} mean σ')
         ax.set_title(f'{pname} ({unit})', fontsize=10)
         ax.set_yscale('log')
         ax.grid(True, which='both', alpha=0.3)
-        if j >= 9:
+        if j >= len(names) - 3:
             ax.set_xlabel(name)
     axes[0].legend(fontsize=7)
     fig.suptitle(title)
@@ -293,7 +318,7 @@ def write_products(doc: dict[str, Any], out: Path, figures_dir: Path | None = No
     if records:
         summary['figures'].append(str(figure_normalised_errors(
             records, figures_dir / 'campaign_normalised_errors.png',
-            f'{title}: normalised errors of all twelve parameters')))
+            f'{title}: normalised errors of every estimated parameter')))
         rows = {m: summary['overall'][m]['rows'] for m in METHODS if m in summary['overall']}
         summary['figures'].append(str(figure_spread_over_sigma(
             rows, figures_dir / 'campaign_spread_over_sigma.png',

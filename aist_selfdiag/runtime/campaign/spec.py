@@ -32,8 +32,8 @@ RUN_ALL = ROOT / 'scripts' / 'run_all.py'
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 CANCEL_POLL_S = 2.0        # how often a running task asks whether the campaign was stopped
 SCENARIO_FIELDS = ('rate_deg_s', 'turns')
-ESTIMATE_KEYS = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad', 'sigma',
-                 'not_estimated')
+ESTIMATE_KEYS = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad', 'time_offset_s',
+                 'asymmetric_scale_factor', 'sigma', 'not_estimated', 'fixed')
 # Starts a run so that it receives SIGTERM when the task's thread (the Dask worker) dies,
 # whatever kills it: the run then stops its nodes itself (run_all.py handles SIGTERM).
 LAUNCHER = ('import ctypes, os, signal, sys\n'
