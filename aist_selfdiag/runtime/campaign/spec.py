@@ -200,7 +200,7 @@ def variants(scenario_text: str, params_text: str | None, sweep: dict[str, Any] 
 
 def validate_variant(var: dict[str, Any], seed: int, knowledge: str, tmp: Path) -> None:
     """Everything run_all.py checks before a node starts (ConfigError, one line)."""
-    from aist_selfdiag.runtime.orchestrator import LiveRun
+    from aist_selfdiag.runtime.orchestrator import LiveRun, parse_args
 
     scn = tmp / 'scenario.yaml'
     scn.write_text(var['scenario'])
@@ -208,9 +208,9 @@ def validate_variant(var: dict[str, Any], seed: int, knowledge: str, tmp: Path) 
     if var['params'] is not None:
         params = tmp / 'params.yaml'
         params.write_text(var['params'])
-    LiveRun(argparse.Namespace(scenario=str(scn), seed=seed, params=params,
-                               knowledge=knowledge, out=tmp / 'out', single_process=True,
-                               no_progress=True))
+    argv = ['--scenario', str(scn), '--seed', str(seed), '--knowledge', knowledge,
+            '--out', str(tmp / 'out'), '--single-process', '--no-progress']
+    LiveRun(parse_args(argv + (['--params', str(params)] if params is not None else [])))
 
 
 def define(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
