@@ -47,7 +47,10 @@ phases:
       - {axis: X, angle_deg: 6.0, rate_deg_s: 1.0, dwell_s: 2.0}
       - {axis: Y, angle_deg: 6.0, rate_deg_s: 1.0, dwell_s: 2.0}
 """
-ESTIMATES = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad', 'sigma', 'not_estimated')
+# What a run's record carries of each method's estimate (the least squares also has the
+# time offset and asymmetric scale factors, and the groups held at their prior).
+ESTIMATES = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad', 'time_offset_s',
+             'asymmetric_scale_factor', 'sigma', 'not_estimated', 'fixed')
 
 
 def campaign(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
