@@ -194,8 +194,7 @@ def test_high_rate_bag_with_long_gaps_replays_without_a_stall(tmp_path):
     assert at_same <= math.ceil((gaps[0][1] - gaps[0][0]) / window_s) + 2, at_same
     assert cal[-1][0] == 'finished'
     assert cal[-1][1] == pytest.approx(case.run['duration_s'], abs=0.01)
-    done = [r for r in rows if r[0] == 'player' and r[1] == 'done']
-    assert done and int(done[0][3]) == case.sent
+    assert doc['messages_sent'] == case.sent
     # The estimates come out, every one within 3 sigma of the truth.
     lsq = doc['calibration']['lsq']
     for key in ('scale_factor_error', 'bias_rad_s', 'misalignment_rad'):

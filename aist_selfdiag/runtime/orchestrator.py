@@ -639,6 +639,7 @@ class ReplayRun:
                 if time.monotonic() - s.last_progress_wall > deadline_s:
                     raise RunFailed(f'replay made no progress for {deadline_s:g} s')
             t_end = s.status['player'].sim_time
+            sent = int(s.status['player'].steps)
             s.sync('finish', t_end, ('calibrator',))
             progress.update(t_end, 'replay')
         finally:
@@ -649,7 +650,7 @@ class ReplayRun:
         while len({m.method for m in s.results if _stamp_s(m) >= t_end}) < 2 \
                 and time.monotonic() < deadline:
             s.spin(0.05)
-        return {'wall_s': wall, 'counts': counts, 't_end': t_end}
+        return {'wall_s': wall, 'counts': counts, 't_end': t_end, 'sent': sent}
 
     def write_outputs(self, result: dict[str, Any]) -> None:
         from aist_selfdiag.report.faults import detections, noise_levels, warning_line, warnings
@@ -669,6 +670,8 @@ class ReplayRun:
             'gyro_hz': self.rates[0], 'attitude_hz': self.rates[1],
             'segments_from': 'maneuver_phase' if self.has_phases else 'data',
             'bag': summary,
+            # the player's count; the calibrator finishes only once it has them all
+            'messages_sent': result['sent'],
             'wall_time_s': result['wall_s'],
             'real_time_factor': span / result['wall_s'] if result['wall_s'] > 0 else None,
             'calibration': {m: calibration_dict(msg) for m, msg in final.items()},
