@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 
 import rclpy
 from rclpy.node import Node
@@ -32,6 +33,13 @@ def main() -> None:
         print('listening', flush=True)
         while not stop:
             rclpy.spin_once(node, timeout_sec=0.1)
+        # Ended: what has arrived still goes to the file (until 0.5 s without a message).
+        quiet_since = time.monotonic()
+        while time.monotonic() - quiet_since < 0.5:
+            before = out.tell()
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if out.tell() != before:
+                quiet_since = time.monotonic()
     node.destroy_node()
     rclpy.shutdown()
 
