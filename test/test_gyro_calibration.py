@@ -154,6 +154,64 @@ def test_lsq_sigma_is_honest():
         assert 0.8 <= r <= 1.2, (name, r)
 
 
+def _feed_blocks(run: dict, cal) -> None:
+    """The run's gyro samples in blocks between star-tracker samples (add_gyros)."""
+    tg, y, dt = run["t_gyro_ns"], run["readings"], run["dt_s"]
+    j = 0
+    for t_st, q, ok in zip(run["t_st_ns"], run["q_st"], run["st_valid"]):
+        k = int(np.searchsorted(tg, t_st, side="right"))
+        if k > j:
+            cal.add_gyros(tg[j:k], y[j:k], dt)
+            j = k
+        if ok:
+            cal.add_star_tracker(int(t_st), q)
+    if j < len(tg):
+        cal.add_gyros(tg[j:], y[j:], dt)
+
+
+# A wander that dominates: 0.1 deg/h Gauss-Markov over 100 s against a quiet gyro.
+WANDER_FOG = dataclasses.replace(FOG, arw_rad_rt_s=FOG.arw_rad_rt_s / 30,
+                                 bias_instability_rad_s=np.full(3, 0.1 * DEG_H),
+                                 bias_correlation_time_s=100.0)
+WANDER_ST = dataclasses.replace(ST, sigma_about_rad=ST.sigma_cross_rad)  # 5 arcsec on all axes
+WANDER_PLAN = out_and_back_plan(angle_deg=20.0, rate_deg_s=1.0, accel_deg_s2=0.5,
+                                dwell_s=60.0)
+
+
+def test_constant_bias_sigma_reaches_the_wanders_limit():
+    """The bias is a constant plus a Gauss-Markov wander (sigma_bi, tau_b); even a perfect
+    record of b(t) over T s fixes the constant only to the variance 2 sigma_bi^2 tau_b /
+    (T + 2 tau_b) (the Fisher information of an Ornstein-Uhlenbeck mean: T / (2 sigma^2 tau)
+    from the path, 1 / sigma^2 from the stationary start). With a quiet gyro the filter's
+    sigma of the constant comes within 10 % above that limit, and never below it."""
+    run = synthetic_run(0, WANDER_FOG, WANDER_ST, 5.0, 2.0, WANDER_PLAN, 60.0)
+    cal = make_lsq(WANDER_FOG, WANDER_ST)
+    _feed_blocks(run, cal)
+    T = (run["t_gyro_ns"][-1] - run["t_gyro_ns"][0]) * 1e-9
+    sig, tau = 0.1 * DEG_H, 100.0
+    limit = sig * math.sqrt(2.0 * tau / (T + 2.0 * tau))
+    s = cal.estimate().sigma_bias_rad_s
+    assert np.all(s >= 0.99 * limit) and np.all(s <= 1.10 * limit), (s / limit, T)
+
+
+def test_constant_bias_sigma_is_honest_under_a_dominant_wander():
+    """Over 60 seeds the constant bias's error spread matches its sigma: the ratio of the
+    spread to the rms sigma within 1 +- 0.35 (3.8 times its standard error, 1/sqrt(2 n),
+    for n = 60), at least 95 % of the errors within 3 sigma."""
+    errs, sigs = [], []
+    for seed in range(60):
+        run = synthetic_run(500 + seed, WANDER_FOG, WANDER_ST, 5.0, 2.0, WANDER_PLAN, 60.0)
+        cal = make_lsq(WANDER_FOG, WANDER_ST)
+        _feed_blocks(run, cal)
+        est = cal.estimate()
+        errs.append(est.bias_rad_s - run["truth"]["bias_rad_s"])
+        sigs.append(est.sigma_bias_rad_s)
+    errs, sigs = np.array(errs), np.array(sigs)
+    ratio = errs.std(axis=0) / np.sqrt(np.mean(sigs**2, axis=0))
+    assert np.all(np.abs(ratio - 1.0) <= 0.35), ratio
+    assert np.mean(np.abs(errs) <= 3.0 * sigs) >= 0.95
+
+
 def test_lsq_handles_star_tracker_samples_between_gyro_samples():
     run = synthetic_run(3, FOG, ST, 10.0, 3.0, PLAN, HOLD0_S)  # 3 Hz: off the 0.1 s grid
     cal = make_lsq()

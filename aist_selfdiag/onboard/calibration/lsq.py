@@ -44,7 +44,8 @@ _QM_C = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
 # then the time offset tau (s) and the asymmetric scale factors a_1..3.
 _S, _B, _M, _N = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 _TAU, _A = 12, slice(13, 16)
-NX = 19  # error states: the attitude error (3) and the sixteen parameters
+NX = 22  # error states: the attitude error (3), the sixteen parameters, the bias wander (3)
+_XG = slice(19, 22)  # state indices of the Gauss-Markov part of the biases
 _XT = 3 + _TAU  # state index of tau
 _XA = slice(3 + _A.start, 3 + _A.stop)  # state indices of a_1..3
 TIME_OFFSET = 'time_offset_s'
@@ -82,11 +83,14 @@ class LsqCalibrator:
     waits for the next gyro sample, which is split at its time. The first valid one
     initialises q (carried forward by w tau at the first gyro sample, _first_rate).
 
-    The bias is a random walk with the Gauss-Markov drive 2 sigma_bi^2 / tau (rad^2/s^3), so
-    the estimate tracks b(t). Priors: zero mean, 1-sigma DEFAULT_PRIOR_SIGMA unless given
-    (weak against the datasheet-class errors). The reported bias sigma is
-    sqrt(P_bb + sigma_bi^2): the uncertainty of the constant part of the bias, since the data
-    cannot tell the Gauss-Markov wander (stationary sigma_bi) from the constant. The time
+    The bias of FOG i is b_i + g_i(t): the constant b_i (a parameter) and the datasheet's
+    first-order Gauss-Markov wander g_i (three more error states, stationary 1-sigma
+    sigma_bi, correlation time tau_b: over a span dt, g <- exp(-dt / tau_b) g with the noise
+    sigma_bi^2 (1 - exp(-2 dt / tau_b)); it enters the reading as b_i does). The data tell
+    the two apart only through the wander's statistics, so the constant's sigma includes
+    what the wander leaves unknown; the reading is corrected with b + g. Priors: zero mean,
+    1-sigma DEFAULT_PRIOR_SIGMA unless given (weak against the datasheet-class errors), and
+    sigma_bi for g. The time
     offset's prior mean is time_offset_prior_s (the datasheet latency) and the asymmetric
     scale factors' zero; their prior sigmas are prior_sigma['time_offset_s'] and
     prior_sigma['asymmetric_scale_factor']. estimate_time_offset /
@@ -125,7 +129,10 @@ class LsqCalibrator:
         self._arw2 = (np.asarray(arw_rad_rt_s, dtype=float) * np.ones(3)) ** 2
         self._sig_bi = np.asarray(bias_instability_rad_s, dtype=float) * np.ones(3)
         tau = float(bias_correlation_time_s)
-        self._q_bias = 2.0 * self._sig_bi**2 / tau if tau > 0.0 else np.zeros(3)
+        self._tau_b = tau if tau > 0.0 else math.inf  # no wander: g stays at zero
+        if not math.isfinite(self._tau_b):
+            self._sig_bi = np.zeros(3)
+        self._gm = np.zeros(3)  # the wander's estimate, rad/s
         self._r_st = star_tracker_covariance(st_sigma_cross_rad, st_sigma_about_rad,
                                              st_boresight_body)
         unknown = set(prior_sigma or {}) - set(DEFAULT_PRIOR_SIGMA)
@@ -142,7 +149,8 @@ class LsqCalibrator:
             np.full(3, prior[ASYMMETRIC] if self.estimates_asymmetric else 0.0),
         ])
         self._P = np.zeros((NX, NX))
-        self._P[3:, 3:] = np.diag(sig**2)
+        self._P[3:19, 3:19] = np.diag(sig**2)
+        self._P[_XG, _XG] = np.diag(self._sig_bi**2)
         self._p = np.zeros(16)
         self._p[_TAU] = float(time_offset_prior_s)
         self.time_offset_prior_s = float(time_offset_prior_s)
@@ -209,7 +217,7 @@ class LsqCalibrator:
         current parameters."""
         p = self._p
         g = self._g0 + (self._lin @ p[:12]).reshape(3, 3)
-        b = p[_B].tolist()
+        b = (p[_B] + self._gm).tolist()
         a = p[_A].tolist()
         arw2 = self._arw2
         if self.excluded:  # see the class doc
@@ -250,7 +258,7 @@ class LsqCalibrator:
         if j in self.excluded:
             return
         self._propagate()
-        idx = [3 + j, 6 + j, 9 + j, 12 + j, _XA.start + j]
+        idx = [3 + j, 6 + j, 9 + j, 12 + j, _XA.start + j, _XG.start + j]
         P = self._P
         block = P[np.ix_(idx, idx)].copy()
         P[idx, :] = 0.0
@@ -350,11 +358,15 @@ class LsqCalibrator:
         phi[:3, :3] = a
         phi[:3, 3:15] = a @ (acc[:, :, :4].transpose(0, 2, 1).reshape(3, 12) @ self._w)
         phi[:3, _XA] = a @ np.einsum('rci,ci->ri', acc[:, :, 4:], self._neg_gi)
+        phi[:3, _XG] = phi[:3, 6:9]  # the wander enters as the constant bias does
+        decay = math.exp(-span / self._tau_b)
+        phi[_XG, _XG] = np.eye(3) * decay
         mbar = a @ acc[:, :, 0]  # span x the mean transition of the gyro noise
         P = self._P
-        self._p_diag[6:9] += self._q_bias * span
         P[:] = phi @ P @ phi.T
         P[:3, :3] += mbar @ self._noise @ mbar.T / span
+        self._p_diag[_XG] += self._sig_bi**2 * (1.0 - decay * decay)
+        self._gm *= decay
         self._q0 = qmul(self._q0, self._dq)
         self._dq = [0.0, 0.0, 0.0, 1.0]
         self._acc[:] = 0.0
@@ -389,7 +401,8 @@ class LsqCalibrator:
         x, y, zq, w = qmul(self._q0, qexp(*dx[:3].tolist()))
         n = 1.0 / math.sqrt(x * x + y * y + zq * zq + w * w)
         self._q0 = [x * n, y * n, zq * n, w * n]
-        self._p += dx[3:]
+        self._p += dx[3:19]
+        self._gm += dx[_XG]
         self._ref.add(self._t_ns, q)
         if self._t_update is not None:
             self._ref_tau = min(max((self._t_ns - self._t_update) * 1e-9, 1e-3), 1.0)
@@ -593,7 +606,7 @@ class LsqCalibrator:
             self._pending.append((t_ns, qn))
 
     def estimate(self) -> CalibrationEstimate:
-        """Current estimate with 1-sigma (bias sigma includes the instability, see class doc)."""
+        """Current estimate with 1-sigma; the bias is the constant part (see the class doc)."""
         p = self._p
         c = np.column_stack([1.0 + p[_S], p[_M], p[_N]])
         k, mis, jac = linear_to_physical(c)
@@ -603,7 +616,7 @@ class LsqCalibrator:
             cov = jac[i] @ self._P[np.ix_(idx, idx)] @ jac[i].T
             sd = np.sqrt(np.diag(cov))
             sk[i], smis[i] = sd[0], sd[1:]
-        sb = np.sqrt(np.diag(self._P)[6:9] + self._sig_bi**2)
+        sb = np.sqrt(np.diag(self._P)[6:9])
         skipped = dict(self.skipped)
         if self._pending:
             skipped["st_pending"] = len(self._pending)
