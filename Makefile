@@ -17,6 +17,8 @@ PIP     := $(PY) -m pip
 ARGS    ?=
 PYTEST_ARGS  ?=
 TEST_TIMEOUT ?= 900
+# two workers, a test module to each in turn (conftest puts the longest first)
+TEST_WORKERS ?= 2
 
 # The venv's python finds the ROS libraries because ros_wheels_bootstrapper (a .pth) sets
 # LD_LIBRARY_PATH=<venv>/lib:... and re-executes the interpreter, once per process tree
@@ -74,7 +76,8 @@ run: venv
 	$(PY) scripts/run_all.py --scenario paper $(ARGS)
 
 test: venv
-	$(PY) -m pytest -q -ra --timeout=$(TEST_TIMEOUT) $(PYTEST_ARGS) test
+	$(PY) -m pytest -q -ra --timeout=$(TEST_TIMEOUT) -n $(TEST_WORKERS) --dist loadscope \
+		--no-loadscope-reorder $(PYTEST_ARGS) test
 
 lint: venv
 	$(VENV)/bin/ruff check .

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from conftest import run_all
 from rosbags.highlevel import AnyReader
 
 from aist_selfdiag.bag.types import typestore
@@ -18,14 +17,13 @@ def bag_messages(bag: Path) -> dict[str, list[tuple[int, bytes]]]:
     return out
 
 
-def test_same_seed_same_bag_other_seed_other_noise(quick_seed7, quick_seed7_again, tmp_path):
+def test_same_seed_same_bag_other_seed_other_noise(quick_seed7, quick_seed7_again, quick_seed8):
     assert quick_seed7.proc.returncode == 0, quick_seed7.proc.stderr
     assert quick_seed7_again.proc.returncode == 0, quick_seed7_again.proc.stderr
-    other = run_all('--scenario', 'quick', '--seed', '8', '--out', str(tmp_path / 'other'))
-    assert other.returncode == 0, other.stderr
+    assert quick_seed8.proc.returncode == 0, quick_seed8.proc.stderr
     a = bag_messages(quick_seed7.bag)
     b = bag_messages(quick_seed7_again.bag)  # run again (across two hosts where possible)
-    c = bag_messages(tmp_path / 'other' / 'bag')
+    c = bag_messages(quick_seed8.bag)
     assert set(a) == set(b)
     for topic in a:
         assert [t for t, _ in a[topic]] == [t for t, _ in b[topic]], topic

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, RUN_ALL, run_all
+from conftest import ROOT, RUN_ALL
 from rosbags.highlevel import AnyReader
 from test_determinism import bag_messages
 
@@ -164,8 +164,8 @@ def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
     assert not [k for k in kids if alive(k)], 'node processes survived'
 
 
-def test_two_runs_at_once_do_not_hear_each_other(quick_seed7, tmp_path):
-    assert quick_seed7.proc.returncode == 0
+def test_two_runs_at_once_do_not_hear_each_other(quick_seed7, quick_seed8, tmp_path):
+    assert quick_seed7.proc.returncode == 0 and quick_seed8.proc.returncode == 0
     procs = [subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
                                'quick', '--seed', seed, '--out', str(tmp_path / f'both{seed}')],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -173,7 +173,5 @@ def test_two_runs_at_once_do_not_hear_each_other(quick_seed7, tmp_path):
     for p in procs:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
-    alone8 = run_all('--scenario', 'quick', '--seed', '8', '--out', str(tmp_path / 'alone8'))
-    assert alone8.returncode == 0, alone8.stderr
     assert bag_messages(tmp_path / 'both7' / 'bag') == bag_messages(quick_seed7.bag)
-    assert bag_messages(tmp_path / 'both8' / 'bag') == bag_messages(tmp_path / 'alone8' / 'bag')
+    assert bag_messages(tmp_path / 'both8' / 'bag') == bag_messages(quick_seed8.bag)
