@@ -251,7 +251,8 @@ def test_a_bag_with_the_old_result_definition_still_reads(tmp_path):
     new_text = (msg_dir() / 'CalibrationResult.msg').read_text()
     _write_result_bag(tmp_path / 'new', new_text, dict(
         time_offset_s=0.0331, sigma_time_offset_s=2e-4,
-        asymmetric_scale_factor=ASYM, sigma_asymmetric_scale_factor=np.full(3, 5e-6)))
+        asymmetric_scale_factor=ASYM, sigma_asymmetric_scale_factor=np.full(3, 5e-6),
+        bias_now_rad_s=np.full(3, 1.2e-5), sigma_bias_now_rad_s=np.full(3, 3e-8)))
     old = calibration_dict(read_streams(tmp_path / 'old', {'/calibration/result': 'messages'})
                            .messages['/calibration/result'][0])
     assert 'time_offset_s' not in old and 'asymmetric_scale_factor' not in old
@@ -260,6 +261,7 @@ def test_a_bag_with_the_old_result_definition_still_reads(tmp_path):
                            .messages['/calibration/result'][0])
     assert new['time_offset_s'] == 0.0331 and new['sigma']['time_offset_s'] == 2e-4
     assert new['asymmetric_scale_factor'] == ASYM.tolist() and new['fixed'] == []
+    assert new['bias_now_rad_s'] == [1.2e-5] * 3 and 'bias_now_rad_s' not in old
     truth = {'scale_factor_error': [1e-3] * 3, 'bias_rad_s': [1e-5] * 3,
              'misalignment_rad': [[1e-3] * 2] * 3, 'star_tracker_latency_s': 0.0330,
              'asymmetric_scale_factor': ASYM.tolist()}

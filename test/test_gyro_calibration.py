@@ -299,7 +299,7 @@ def test_identity_estimate_and_correct_round_trip():
     cal = make_lsq()
     feed(run, cal)
     est = cal.estimate()
-    readings = w @ est.measurement_matrix.T + est.bias_rad_s
+    readings = w @ est.measurement_matrix.T + est.bias_now_rad_s  # the bias with its wander
     np.testing.assert_allclose(est.correct(readings), w, atol=1e-17)
     np.testing.assert_allclose(est.correct(readings[0]), w[0], atol=1e-17)
 
@@ -362,7 +362,8 @@ def test_to_dict_has_the_cal_shape():
         assert key in d
     assert d["source"] == "run.mcap"
     assert np.shape(d["misalignment_rad"]) == (3, 2) and np.shape(d["axes_body"]) == (3, 3)
-    assert set(d["sigma"]) == {"scale_factor_error", "bias_rad_s", "misalignment_rad"}
+    assert set(d["sigma"]) == {"scale_factor_error", "bias_rad_s", "misalignment_rad",
+                               "bias_now_rad_s"}
     assert d["sigma"]["bias_rad_s"] == [None, None, None]
 
 

@@ -166,7 +166,7 @@ class AttitudeControllerNode(SimNode):
     def _fly_on(self, t_ns: int) -> None:
         msg = self.applied[t_ns]
         self.rates.apply(np.asarray(msg.measurement_matrix, float),
-                         np.asarray(msg.bias_rad_s, float), t_ns,
+                         np.asarray(msg.bias_now_rad_s, float), t_ns,
                          np.asarray(msg.asymmetric_scale_factor, float),
                          np.asarray(msg.axes_body, float).reshape(3, 3))
         self.applied = {t: m for t, m in self.applied.items() if t >= t_ns}

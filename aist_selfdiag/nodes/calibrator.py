@@ -218,20 +218,20 @@ class CalibratorNode(SimNode):
         out = reading.copy()
         w = self.lsq.reference_rate
         for j in self.excluded:
-            out[j] = (self.applied.measurement_matrix[j] @ w + self.applied.bias_rad_s[j]
+            out[j] = (self.applied.measurement_matrix[j] @ w + self.applied.bias_now_rad_s[j]
                       + self.asym[j] * abs(self.axes_applied[j] @ w))
         return out
 
     def _body(self, used: np.ndarray) -> np.ndarray:
         """The calibrated body rate (3,) of one used reading, rad/s."""
-        w = self.g_inv @ (used - self.applied.bias_rad_s)
+        w = self.g_inv @ (used - self.applied.bias_now_rad_s)
         if self.asym_on:
             w = w - self.g_inv @ (self.asym * np.abs(self.axes_applied @ w))
         return w
 
     def _bodies(self, used: np.ndarray) -> np.ndarray:
         """_body of each row (N, 3)."""
-        w = np.matmul(self.g_inv, (used - self.applied.bias_rad_s)[:, :, None])[:, :, 0]
+        w = np.matmul(self.g_inv, (used - self.applied.bias_now_rad_s)[:, :, None])[:, :, 0]
         if self.asym_on:
             u = np.abs(np.matmul(self.axes_applied, w[:, :, None])[:, :, 0])
             w = w - np.matmul(self.g_inv, (self.asym * u)[:, :, None])[:, :, 0]
@@ -489,7 +489,7 @@ class CalibratorNode(SimNode):
         out = ys.copy()
         w = self.lsq.reference_rate
         for j in self.excluded:
-            out[:, j] = (self.applied.measurement_matrix[j] @ w + self.applied.bias_rad_s[j]
+            out[:, j] = (self.applied.measurement_matrix[j] @ w + self.applied.bias_now_rad_s[j]
                          + self.asym[j] * abs(self.axes_applied[j] @ w))
         return out
 
@@ -819,7 +819,9 @@ def result_message(est: CalibrationEstimate, t: int, source: str, applied: bool)
         time_offset_s=float(est.time_offset_s),
         sigma_time_offset_s=float(est.sigma_time_offset_s),
         asymmetric_scale_factor=np.asarray(est.asymmetric_scale_factor, float),
-        sigma_asymmetric_scale_factor=np.asarray(est.sigma_asymmetric_scale_factor, float))
+        sigma_asymmetric_scale_factor=np.asarray(est.sigma_asymmetric_scale_factor, float),
+        bias_now_rad_s=np.asarray(est.bias_now_rad_s, float),
+        sigma_bias_now_rad_s=np.asarray(est.sigma_bias_now_rad_s, float))
 
 
 def main() -> None:

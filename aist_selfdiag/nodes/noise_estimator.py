@@ -116,7 +116,7 @@ class NoiseEstimatorNode(SimNode):
             t = from_msg(msg.header.stamp)
             a = np.asarray(msg.asymmetric_scale_factor, dtype=float)
             self.applied.setdefault(t, (np.asarray(msg.measurement_matrix).reshape(3, 3),
-                                        np.asarray(msg.bias_rad_s, dtype=float),
+                                        np.asarray(msg.bias_now_rad_s, dtype=float),
                                         np.where(np.isfinite(a), a, 0.0),
                                         np.asarray(msg.axes_body, dtype=float).reshape(3, 3)))
             self.process()

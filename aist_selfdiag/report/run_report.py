@@ -63,6 +63,9 @@ def calibration_dict(msg: Any) -> dict[str, Any]:
             'misalignment_rad': lst(msg.sigma_misalignment_rad, (3, 2)),
         },
     }
+    if hasattr(msg, 'bias_now_rad_s'):
+        out['bias_now_rad_s'] = lst(msg.bias_now_rad_s)
+        out['sigma']['bias_now_rad_s'] = lst(msg.sigma_bias_now_rad_s)
     if hasattr(msg, 'time_offset_s'):
         tau, s_tau = float(msg.time_offset_s), float(msg.sigma_time_offset_s)
         a = np.asarray(msg.asymmetric_scale_factor, dtype=float)

@@ -21,3 +21,7 @@ float64 time_offset_s                   # star-tracker stamp minus exposure mid-
 float64 sigma_time_offset_s
 float64[3] asymmetric_scale_factor      # a_i = (k+_i - k-_i) / 2: reading_i + a_i |e_i.w|
 float64[3] sigma_asymmetric_scale_factor
+# The bias at the stamp (lsq: the constant bias_rad_s plus its Gauss-Markov wander as
+# estimated; paper: bias_rad_s), what the correction removes, and its 1-sigma:
+float64[3] bias_now_rad_s
+float64[3] sigma_bias_now_rad_s

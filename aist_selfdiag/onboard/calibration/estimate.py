@@ -71,11 +71,21 @@ class CalibrationEstimate:
         default_factory=lambda: np.full(3, math.nan))
     states: tuple[str, ...] = ()  # the NEW_STATES groups this estimate's model has
     fixed: tuple[str, ...] = ()  # ... of which held at their prior mean (not estimated)
+    # The bias at the estimate's time, rad/s: the constant bias_rad_s plus the estimated
+    # Gauss-Markov wander (lsq), what a correction removes; None: bias_rad_s (no wander).
+    bias_now_rad_s: np.ndarray | None = None
+    sigma_bias_now_rad_s: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.bias_now_rad_s is None:
+            self.bias_now_rad_s = np.asarray(self.bias_rad_s, dtype=float).copy()
+        if self.sigma_bias_now_rad_s is None:
+            self.sigma_bias_now_rad_s = np.asarray(self.sigma_bias_rad_s, dtype=float).copy()
 
     def correct_rates(self, reading: np.ndarray) -> np.ndarray:
         """Body rate (3,) or (N, 3), rad/s, from readings with the asymmetric term: see
         correct_rates (module function)."""
-        return correct_rates(np.linalg.inv(self.measurement_matrix), self.bias_rad_s,
+        return correct_rates(np.linalg.inv(self.measurement_matrix), self.bias_now_rad_s,
                              self.asymmetric_correction(), self.axes_body, reading)
 
     def asymmetric_correction(self) -> np.ndarray:
@@ -149,10 +159,12 @@ class CalibrationEstimate:
             "misalignment_rad": _nan_to_none(shown.misalignment_rad),
             "axes_body": _nan_to_none(self.axes_body),
             "measurement_matrix": _nan_to_none(self.measurement_matrix),
+            "bias_now_rad_s": _nan_to_none(self.bias_now_rad_s),
             "sigma": {
                 "scale_factor_error": _nan_to_none(self.sigma_scale_factor_error),
                 "bias_rad_s": _nan_to_none(self.sigma_bias_rad_s),
                 "misalignment_rad": _nan_to_none(self.sigma_misalignment_rad),
+                "bias_now_rad_s": _nan_to_none(self.sigma_bias_now_rad_s),
             },
             "skipped": {k: int(v) for k, v in self.skipped.items()},
             "not_estimated": self.not_estimated(),
@@ -167,9 +179,9 @@ class CalibrationEstimate:
         return out
 
     def correct(self, reading: np.ndarray) -> np.ndarray:
-        """Body rate G^-1 (reading - b), rad/s, for readings (3,) or (N, 3) (without the
-        asymmetric term: correct_rates has it)."""
-        r = np.asarray(reading, dtype=float) - self.bias_rad_s
+        """Body rate G^-1 (reading - b), rad/s, b the bias now, for readings (3,) or (N, 3)
+        (without the asymmetric term: correct_rates has it)."""
+        r = np.asarray(reading, dtype=float) - self.bias_now_rad_s
         return np.linalg.solve(self.measurement_matrix, r.T).T
 
 

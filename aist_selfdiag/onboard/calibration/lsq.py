@@ -616,7 +616,10 @@ class LsqCalibrator:
             cov = jac[i] @ self._P[np.ix_(idx, idx)] @ jac[i].T
             sd = np.sqrt(np.diag(cov))
             sk[i], smis[i] = sd[0], sd[1:]
-        sb = np.sqrt(np.diag(self._P)[6:9])
+        P = self._P
+        sb = np.sqrt(np.diag(P)[6:9])
+        # b + g: var P_bb + P_gg + 2 P_bg per channel
+        s_now = np.sqrt(np.diag(P)[6:9] + np.diag(P)[_XG] + 2.0 * np.diag(P[6:9, _XG]))
         skipped = dict(self.skipped)
         if self._pending:
             skipped["st_pending"] = len(self._pending)
@@ -628,7 +631,8 @@ class LsqCalibrator:
                          time_offset_s=float(p[_TAU]), sigma_time_offset_s=float(sd[_XT]),
                          asymmetric_scale_factor=p[_A].copy(),
                          sigma_asymmetric_scale_factor=sd[_XA].copy(),
-                         states=(TIME_OFFSET, ASYMMETRIC), fixed=fixed)
+                         states=(TIME_OFFSET, ASYMMETRIC), fixed=fixed,
+                         bias_now_rad_s=p[_B] + self._gm, sigma_bias_now_rad_s=s_now)
 
     @property
     def attitude_covariance(self) -> np.ndarray:
