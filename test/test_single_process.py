@@ -1,4 +1,5 @@
-"""--single-process: every node in one process gives the same bag and the same results."""
+"""--single-process: every node in one process, handing each other the graph topics
+directly (in-process delivery), gives the same bag and the same results."""
 
 from __future__ import annotations
 
@@ -20,14 +21,18 @@ def test_live_run_in_one_process_gives_the_same_bag(quick_seed7, tmp_path):
     proc = run_all('--scenario', 'quick', '--seed', '7', '--out', str(out), '--single-process')
     assert proc.returncode == 0, proc.stderr
     assert 'Traceback' not in proc.stderr
+    # Each topic's messages, stamps and bytes, in the order recorded.
     a, b = bag_messages(quick_seed7.bag), bag_messages(out / 'bag')
     assert set(a) == set(b)
     for topic in a:
         assert a[topic] == b[topic], topic
     report = json.loads((out / 'report.json').read_text())
     assert set(report['processes']) == {'graph', 'orchestrator', 'report'}
-    assert report['calibration'] == quick_seed7.report['calibration']
-    assert report['diagnostics']['levels'] == quick_seed7.report['diagnostics']['levels']
+    # Every estimate and verdict: calibration, noise, diagnostics, faults, attitude error.
+    timing = {'wall_time_s', 'real_time_factor', 'processes'}
+    assert set(report) == set(quick_seed7.report)
+    for key in sorted(set(report) - timing):
+        assert report[key] == quick_seed7.report[key], key
 
 
 def test_replay_in_one_process_gives_the_live_estimates(quick_seed7, tmp_path):

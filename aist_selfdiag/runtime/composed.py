@@ -1,9 +1,12 @@
 """Every node of a run in one process (``run_all.py --single-process``).
 
 The same node classes as in the separate processes, in one rclpy context and one wait
-set. Fast DDS delivers between them inside the process, so no reader process has to be
-woken per message. The topics, the lockstep and the bag stay the same, and so do the
-results: each node still processes by stamp.
+set. The graph topics published by a node of the process are handed to its subscribers in
+the process directly, as the same CDR bytes (``inproc``: in-process delivery, no DDS
+between them); the orchestrator's topics and the control topics still go over DDS, and so
+does a served topic while a reader outside the process is matched. The topics, the
+lockstep and the bag stay the same, and so do the results: each node still processes by
+stamp.
 
     python -m aist_selfdiag.runtime.composed NODE[,NODE...] --ros-args --params-file FILE
 """
@@ -16,6 +19,7 @@ import sys
 from rclpy.utilities import remove_ros_args
 
 from aist_selfdiag.runtime.config import ConfigError
+from aist_selfdiag.runtime.inproc import LocalDelivery
 from aist_selfdiag.runtime.sim_node import SimNode, run_nodes
 
 NODE_CLASSES = {
@@ -39,12 +43,13 @@ def main() -> None:
         print('usage: python -m aist_selfdiag.runtime.composed NODE[,NODE...] --ros-args ...',
               file=sys.stderr)
         sys.exit(2)
+    names = [n for n in args[0].split(',') if n]
     try:
-        classes = [node_class(n) for n in args[0].split(',') if n]
+        classes = [node_class(n) for n in names]
     except ConfigError as exc:
         print(f'{sys.argv[0]}: {exc}', file=sys.stderr)
         sys.exit(2)
-    run_nodes(classes)
+    run_nodes(classes, LocalDelivery(names))
 
 
 if __name__ == '__main__':

@@ -3,7 +3,9 @@
 A node is ready when every publisher and subscription it has on the graph's topics is
 matched with the peers the graph table expects; it then says so on /sim/node_report. On a
 "report" command it publishes how many messages it sent per topic, so the orchestrator
-can check that the bag holds all of them.
+can check that the bag holds all of them. Nodes composed in one process with in-process
+delivery (``run_nodes`` with a ``LocalDelivery``, see ``inproc``) hand each other the
+graph topics directly; the shell below ``publisher()`` and ``subscribe()`` does that.
 """
 
 from __future__ import annotations
@@ -22,11 +24,15 @@ from rclpy.signals import SignalHandlerOptions
 
 from aist_selfdiag.runtime import graph, wire
 from aist_selfdiag.runtime.config import ConfigError
+from aist_selfdiag.runtime.inproc import LocalDelivery
 from aist_selfdiag.runtime.knowledge import is_truth_key
 from aist_selfdiag.runtime.lean_executor import LeanExecutor
 from aist_selfdiag_msgs.msg import NodeReport, SimCommand, SimStatus
 
 IDLE_WAIT_S = 0.5  # longest wait for a message; also how late a stop signal is seen
+
+# The in-process delivery of the nodes being made in this process (set by run_nodes).
+_local: LocalDelivery | None = None
 
 
 class SimNode(Node):
@@ -62,6 +68,7 @@ class SimNode(Node):
         self.counts: dict[str, int] = {}
         self._pubs: dict[str, Any] = {}
         self._subs: dict[str, Any] = {}
+        self._local = _local
         self._last_seq = 0
         self.finished = False
         self._ready_sent = False
@@ -77,7 +84,9 @@ class SimNode(Node):
     def publisher(self, name: str) -> Callable[[Any], None]:
         """A publish function for a graph topic that counts what it sends.
 
-        It takes a rosbags message (see ``wire``) and publishes its canonical CDR bytes.
+        It takes a rosbags message (see ``wire``) and publishes its canonical CDR bytes. On
+        a topic served in the process (``inproc``) the bytes are queued for the process's
+        subscribers, and go out on DDS only while a reader there is matched.
         """
         pub = self.create_publisher(ros_class(graph.topic(name).msgtype), name,
                                     graph.DATA_QOS)
@@ -86,19 +95,35 @@ class SimNode(Node):
         publish = pub.publish
         to_bytes = wire.to_bytes
         counts = self.counts
+        local = self._local
+        if local is None or not local.serves(name):
+            def send(msg: Any) -> None:
+                publish(to_bytes(msg))
+                counts[name] += 1
 
-        def send(msg: Any) -> None:
-            publish(to_bytes(msg))
+            return send
+
+        handlers = local.add_publisher(name)
+        put = local.queue.append
+        matched = pub.get_subscription_count
+
+        def send_local(msg: Any) -> None:
+            data = to_bytes(msg)
+            if handlers:
+                put((handlers, data))
+            if matched():
+                publish(data)
             counts[name] += 1
 
-        return send
+        return send_local
 
     def subscribe(self, name: str, msg_class: type, callback: Callable[[Any], None],
                   raw: bool = False) -> None:
         """Subscribe to a graph topic with the graph's QoS.
 
         Messages are taken as CDR bytes and decoded by rosbags (about three times faster
-        than rclpy's conversion here); with raw=True the callback gets the bytes.
+        than rclpy's conversion here); with raw=True the callback gets the bytes. A topic
+        served in the process (``inproc``) is taken from there, with no DDS subscription.
         """
         if raw:
             handler = callback
@@ -109,6 +134,9 @@ class SimNode(Node):
             def handler(data: bytes) -> None:
                 callback(deserialize(data, msgtype))
 
+        if self._local is not None and self._local.serves(name):
+            self._subs[name] = self._local.add_subscriber(name, handler)
+            return
         self._subs[name] = self.create_subscription(msg_class, name, handler,
                                                     graph.DATA_QOS, raw=True)
 
@@ -118,8 +146,12 @@ class SimNode(Node):
         return 1
 
     def _matched(self) -> bool:
+        local = self._local
         for name, pub in self._pubs.items():
-            if pub.get_subscription_count() < graph.expected_subscribers(name, self.graph_nodes):
+            n = pub.get_subscription_count()
+            if local is not None and local.serves(name):
+                n += local.subscriber_count(name)
+            if n < graph.expected_subscribers(name, self.graph_nodes):
                 return False
         return all(sub.get_publisher_count() >= self.expected_publishers(name)
                    for name, sub in self._subs.items())
@@ -216,8 +248,11 @@ def run_node(factory: Callable[[], SimNode]) -> None:
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
-def run_nodes(factories: Sequence[Callable[[], SimNode]]) -> None:
+def run_nodes(factories: Sequence[Callable[[], SimNode]],
+              local: LocalDelivery | None = None) -> None:
     """Entry point of a process with one node, or several composed in one wait set.
+
+    With ``local``, the nodes hand each other the topics it serves directly (``inproc``).
 
     Spins until every node has been told to shut down; one-line errors, no traceback.
     SIGINT and SIGTERM (a terminal's Ctrl-C reaches every process of the run) only set a
@@ -236,8 +271,10 @@ def run_nodes(factories: Sequence[Callable[[], SimNode]]) -> None:
     for sig in STOP_SIGNALS:
         signal.signal(sig, on_signal)
     rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    global _local
     nodes: list[SimNode] = []
     code = 0
+    _local = local
     try:
         for factory in factories:
             if stop:
@@ -245,7 +282,8 @@ def run_nodes(factories: Sequence[Callable[[], SimNode]]) -> None:
             nodes.append(factory())
         # Bursts and a lower priority only for a follower alone in its process.
         coalesce_s = follower_settings(nodes[0]) if len(nodes) == 1 else 0.0
-        executor = LeanExecutor(nodes, coalesce_s) if nodes else None
+        _local = None
+        executor = LeanExecutor(nodes, coalesce_s, local) if nodes else None
         while executor and not stop and rclpy.ok() and not all(n.finished for n in nodes):
             busy = any(n.has_work() for n in nodes)
             executor.spin_once(timeout_sec=0.0 if busy else IDLE_WAIT_S)
@@ -259,6 +297,7 @@ def run_nodes(factories: Sequence[Callable[[], SimNode]]) -> None:
         print(f'{sys.argv[0]}: {exc}', file=sys.stderr)
         code = 2
     finally:
+        _local = None
         for n in nodes:
             try:
                 n.on_shutdown()

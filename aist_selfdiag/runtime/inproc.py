@@ -1,0 +1,105 @@
+"""In-process delivery between the nodes composed in one process (``--single-process``).
+
+Like rclcpp's intra-process communication: a message that a node of the process publishes
+on a graph topic is handed to the process's own subscribers of that topic directly, as the
+same canonical CDR bytes that DDS would carry (``wire.to_bytes``). A subscriber with
+``raw=True`` gets those bytes, any other a message decoded from them, as over DDS. Only the
+shell beneath ``SimNode.publisher()`` and ``SimNode.subscribe()`` changes; the node classes
+do not know which way a message came.
+
+The rules:
+- **Which topics.** A graph topic (``graph.TOPICS``) is served in the process when the node
+  that publishes it in the graph table is one of the process's nodes. Its subscribers in
+  the process take it from here and have no DDS subscription of their own, so nothing
+  reaches them twice and a publisher outside the process (there is none in a run) is not
+  heard. Every other topic (``/maneuver/plan`` from the orchestrator, the control topics
+  ``/sim/*``, the replayed topics of the player, ``/clock`` in a replay) goes over DDS as
+  before.
+- **DDS publication.** The DDS publisher of a served topic still exists, so that a reader
+  outside the process (the orchestrator on ``/diagnostics`` and ``/calibration/result``, a
+  user's ``ros2 topic echo``, a recorder in another process) finds and matches it. A
+  message goes out on it only while it has a matched subscription: since the process's
+  own subscribers of the topic have none, every matched one is a reader this delivery does
+  not serve (another process, or an rclpy-internal reader such as each node's time source
+  on ``/clock``). The count is asked at every publication, as rclcpp does; a reader that
+  joins late gets the messages from then on, as with a volatile DDS topic.
+- **Order.** A publication queues one entry (the topic's subscribers, the bytes); the
+  executor's loop (``LeanExecutor.spin_once``) takes the entries first in, first out and
+  hands each to its subscribers in the order they subscribed. So every subscriber gets
+  each topic's messages in publication order, as a DDS writer delivers them, and a
+  callback that publishes while it is called only adds to the queue: nothing recurses.
+  Across topics the order may differ from DDS's, which the nodes do not depend on (each
+  processes by stamp); the recorder writes each topic in publication order, so each
+  topic's messages in the bag are the same, byte for byte, as in a separate-process run.
+- **Readiness.** A node's counts of matched peers (``SimNode._matched``) add the process's
+  own publishers and subscribers of a served topic to DDS's.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Iterable
+
+from aist_selfdiag.runtime import graph
+
+Handler = Callable[[bytes], None]
+
+
+class LocalDelivery:
+    """The in-process subscribers of the served topics and the queue of their deliveries."""
+
+    def __init__(self, nodes: Iterable[str]):
+        self.nodes = frozenset(nodes)
+        self.subscribers: dict[str, list[Handler]] = {}
+        self.publishers: dict[str, int] = {}
+        self.queue: deque[tuple[list[Handler], bytes]] = deque()
+
+    def serves(self, topic: str) -> bool:
+        """Whether the topic's publisher in the graph table is one of this process's nodes."""
+        try:
+            return graph.topic(topic).publisher in self.nodes
+        except KeyError:
+            return False
+
+    def add_publisher(self, topic: str) -> list[Handler]:
+        """Count a publisher of a served topic; returns the topic's subscriber list (it
+        grows as nodes subscribe)."""
+        self.publishers[topic] = self.publishers.get(topic, 0) + 1
+        return self.subscribers.setdefault(topic, [])
+
+    def add_subscriber(self, topic: str, handler: Handler) -> LocalSubscription:
+        """A subscriber of a served topic; handler takes the CDR bytes."""
+        self.subscribers.setdefault(topic, []).append(handler)
+        return LocalSubscription(self, topic)
+
+    def subscriber_count(self, topic: str) -> int:
+        return len(self.subscribers.get(topic, ()))
+
+    @property
+    def pending(self) -> bool:
+        return bool(self.queue)
+
+    def drain(self, limit: int) -> int:
+        """Hand over up to ``limit`` queued messages, first in first out, including those
+        the callbacks publish meanwhile; returns how many were handed over."""
+        queue = self.queue
+        popleft = queue.popleft
+        n = 0
+        while queue and n < limit:
+            handlers, data = popleft()
+            for handler in handlers:
+                handler(data)
+            n += 1
+        return n
+
+
+class LocalSubscription:
+    """Stands for a subscription served in the process where the node shell counts peers."""
+
+    def __init__(self, delivery: LocalDelivery, topic: str):
+        self._delivery = delivery
+        self.topic = topic
+
+    def get_publisher_count(self) -> int:
+        """The process's own publishers of the topic (a served topic has no other)."""
+        return self._delivery.publishers.get(self.topic, 0)
