@@ -27,10 +27,15 @@ def test_topics_served_in_the_process_follow_the_graph_table():
     assert not local.serves(graph.STATUS_TOPIC)     # control topics are not in the table
 
 
+class _NoReader:
+    def get_subscription_count(self) -> int:
+        return 0
+
+
 def test_deliveries_are_first_in_first_out_and_never_recurse():
     local = LocalDelivery(['fog', 'calibrator'])
-    imu_subs = local.add_publisher('/fog/imu')
-    out_subs = local.add_publisher('/fog/imu_calibrated')
+    imu_subs, _ = local.add_publisher('/fog/imu', _NoReader())
+    out_subs, _ = local.add_publisher('/fog/imu_calibrated', _NoReader())
     log: list[tuple[str, bytes]] = []
     depth = [0]
 
@@ -135,6 +140,7 @@ def test_served_topic_reaches_dds_only_while_a_reader_outside_is_matched(ros_dom
     while fog._pubs['/fog/imu'].get_subscription_count() < 1:
         assert time.monotonic() < deadline, 'the outside reader was not matched'
         spin_outside.spin_once(0.05)
+    executor.spin_once(0.0)  # the publishers learn of it at the start of a spin
     second = _imu(200_000_000, 0.03)
     fog.send(second)
     executor.spin_once(0.0)

@@ -21,8 +21,12 @@ The rules:
   message goes out on it only while it has a matched subscription: since the process's
   own subscribers of the topic have none, every matched one is a reader this delivery does
   not serve (another process, or an rclpy-internal reader such as each node's time source
-  on ``/clock``). The count is asked at every publication, as rclcpp does; a reader that
-  joins late gets the messages from then on, as with a volatile DDS topic.
+  on ``/clock``). The counts are asked at the start of every spin of the executor's loop
+  (``refresh``), not at every publication (rclcpp asks there, but here the question costs
+  more than the rest of a publication). The readers a run waits for are matched before the
+  nodes say they are ready, so they get every message; a reader that joins later gets the
+  messages from the next spin on (at most ``LeanExecutor``'s DRAIN_LIMIT deliveries
+  later), as it would from a volatile DDS topic once matched.
 - **Order.** A publication queues one entry (the topic's subscribers, the bytes); the
   executor's loop (``LeanExecutor.spin_once``) takes the entries first in, first out and
   hands each to its subscribers in the order they subscribed. So every subscriber gets
@@ -39,6 +43,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterable
+from typing import Any
 
 from aist_selfdiag.runtime import graph
 
@@ -53,6 +58,7 @@ class LocalDelivery:
         self.subscribers: dict[str, list[Handler]] = {}
         self.publishers: dict[str, int] = {}
         self.queue: deque[tuple[list[Handler], bytes]] = deque()
+        self._dds: list[tuple[Any, list[bool]]] = []  # (DDS publisher, [reader outside?])
 
     def serves(self, topic: str) -> bool:
         """Whether the topic's publisher in the graph table is one of this process's nodes."""
@@ -61,11 +67,19 @@ class LocalDelivery:
         except KeyError:
             return False
 
-    def add_publisher(self, topic: str) -> list[Handler]:
-        """Count a publisher of a served topic; returns the topic's subscriber list (it
-        grows as nodes subscribe)."""
+    def add_publisher(self, topic: str, dds_publisher: Any) -> tuple[list[Handler], list[bool]]:
+        """Count a publisher of a served topic. Returns the topic's subscriber list (it
+        grows as nodes subscribe) and a one-element list that says whether the DDS
+        publisher has a reader (kept up to date by ``refresh``)."""
         self.publishers[topic] = self.publishers.get(topic, 0) + 1
-        return self.subscribers.setdefault(topic, [])
+        outside = [dds_publisher.get_subscription_count() > 0]
+        self._dds.append((dds_publisher, outside))
+        return self.subscribers.setdefault(topic, []), outside
+
+    def refresh(self) -> None:
+        """Ask every served topic's DDS publisher whether a reader is matched."""
+        for pub, outside in self._dds:
+            outside[0] = pub.get_subscription_count() > 0
 
     def add_subscriber(self, topic: str, handler: Handler) -> LocalSubscription:
         """A subscriber of a served topic; handler takes the CDR bytes."""

@@ -29,7 +29,8 @@ class LeanExecutor:
     With coalesce_s > 0 a wake-up by a message is followed by a sleep of that many
     seconds before everything queued is taken, so a burst costs one wake-up, not one
     per message. With local, the in-process deliveries queued are handed over after the
-    DDS messages, and the wait does not block while any are left.
+    DDS messages, and the wait does not block while any are left; each spin starts with
+    ``local.refresh()`` (which served topics have a reader outside the process).
     """
 
     def __init__(self, node: Node | Sequence[Node], coalesce_s: float = 0.0,
@@ -45,8 +46,10 @@ class LeanExecutor:
     def spin_once(self, timeout_sec: float) -> int:
         """Wait up to timeout_sec, then handle everything ready; returns messages taken."""
         subs, timers, local = self.subs, self.timers, self.local
-        if local is not None and local.queue:
-            timeout_sec = 0.0
+        if local is not None:
+            local.refresh()
+            if local.queue:
+                timeout_sec = 0.0
         ws = _rclpy.WaitSet(len(subs), 0, len(timers), 0, 0, 0, self._context.handle)
         ws.clear_entities()
         for s in subs:

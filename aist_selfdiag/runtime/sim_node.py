@@ -86,7 +86,7 @@ class SimNode(Node):
 
         It takes a rosbags message (see ``wire``) and publishes its canonical CDR bytes. On
         a topic served in the process (``inproc``) the bytes are queued for the process's
-        subscribers, and go out on DDS only while a reader there is matched.
+        subscribers, and go out on DDS only while a reader is matched there.
         """
         pub = self.create_publisher(ros_class(graph.topic(name).msgtype), name,
                                     graph.DATA_QOS)
@@ -103,15 +103,14 @@ class SimNode(Node):
 
             return send
 
-        handlers = local.add_publisher(name)
+        handlers, outside = local.add_publisher(name, pub)
         put = local.queue.append
-        matched = pub.get_subscription_count
 
         def send_local(msg: Any) -> None:
             data = to_bytes(msg)
             if handlers:
                 put((handlers, data))
-            if matched():
+            if outside[0]:
                 publish(data)
             counts[name] += 1
 
@@ -121,18 +120,18 @@ class SimNode(Node):
                   raw: bool = False) -> None:
         """Subscribe to a graph topic with the graph's QoS.
 
-        Messages are taken as CDR bytes and decoded by rosbags (about three times faster
-        than rclpy's conversion here); with raw=True the callback gets the bytes. A topic
+        Messages are taken as CDR bytes and decoded into rosbags messages (``wire.decoder``;
+        about three times faster than rclpy's conversion here); with raw=True the callback
+        gets the bytes. A topic
         served in the process (``inproc``) is taken from there, with no DDS subscription.
         """
         if raw:
             handler = callback
         else:
-            msgtype = _msgtype(msg_class)
-            deserialize = wire.deserialize
+            decode = wire.decoder(_msgtype(msg_class))
 
             def handler(data: bytes) -> None:
-                callback(deserialize(data, msgtype))
+                callback(decode(data))
 
         if self._local is not None and self._local.serves(name):
             self._subs[name] = self._local.add_subscriber(name, handler)
