@@ -3,12 +3,13 @@ to rosbags."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
 import pytest
 
-from aist_selfdiag.runtime import wire
+from aist_selfdiag.runtime import graph, wire
 
 FIXED = ('geometry_msgs/msg/Vector3Stamped', 'geometry_msgs/msg/QuaternionStamped',
          'sensor_msgs/msg/Imu')
@@ -81,3 +82,31 @@ def test_other_bytes_and_types_go_through_rosbags():
     assert data == wire.rosbags_bytes(clock)
     _same(wire.decoder('rosgraph_msgs/msg/Clock')(data),
           wire.deserialize(data, 'rosgraph_msgs/msg/Clock'))
+
+
+def _shared_mutables(a, b) -> list:
+    """Mutable parts (messages, lists, arrays) that a and b hold in common."""
+    out = []
+    if isinstance(a, (list, np.ndarray)) or dataclasses.is_dataclass(a):
+        if a is b:
+            out.append(a)
+        if isinstance(a, list):
+            for x, y in zip(a, b):
+                out += _shared_mutables(x, y)
+        elif dataclasses.is_dataclass(a):
+            for f in dataclasses.fields(a):
+                out += _shared_mutables(getattr(a, f.name), getattr(b, f.name))
+    return out
+
+
+def test_made_messages_are_fresh_copies_of_the_defaults():
+    for msgtype in sorted({t.msgtype for t in graph.TOPICS}):
+        made, default = wire.make(msgtype), wire._default(msgtype)
+        _same(made, copy.deepcopy(default), msgtype)
+        assert _shared_mutables(made, default) == [], msgtype
+    kv = wire.make('diagnostic_msgs/msg/KeyValue', key='k', value='v')
+    status = wire.make('diagnostic_msgs/msg/DiagnosticStatus', name='fog1', values=[kv])
+    arr = wire.make('diagnostic_msgs/msg/DiagnosticArray', status=[status])
+    fresh = wire._fresh(arr)
+    _same(fresh, copy.deepcopy(arr))
+    assert _shared_mutables(fresh, arr) == []
