@@ -1,7 +1,10 @@
 """Benchmarks: simulated s, wall s, real-time factor, messages/s, CPU and peak RSS per node.
 
 Each scenario runs several times in a row (the machine is shared and noisy); the table
-quotes medians. Nothing here is a test: it prints figures.
+quotes medians. With ``--against CHECKOUT`` each run alternates with one of another
+checkout of the project (its own scripts/run_all.py and .venv), back to back, so that the
+ratio of the two holds even when the load on the machine changes. Nothing here is a test:
+it prints figures.
 """
 
 from __future__ import annotations
@@ -23,11 +26,27 @@ RUN_ALL = ROOT / 'scripts' / 'run_all.py'
 HIGH_RATE_TOPICS = ('--imu-topic', '/imu/data', '--attitude-topic', '/st/attitude')
 
 
-def run_once(scenario: str, seed: int, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
-    """One live run; the figures bench reports, from its report.json."""
-    proc = subprocess.run([sys.executable, str(RUN_ALL), '--scenario', scenario, '--seed',
+def checkout_command(root: Path | None) -> tuple[list[str], dict[str, str] | None]:
+    """The command that starts run_all.py of a checkout (None: this one) and its
+    environment: another checkout runs with its own .venv."""
+    if root is None:
+        return [sys.executable, str(RUN_ALL)], None
+    python = root / '.venv' / 'bin' / 'python'
+    if not python.exists():
+        raise RuntimeError(f'{root}: no .venv (run make venv there)')
+    # Its venv bootstraps the ROS libraries itself, once per process tree (see Makefile).
+    env = {k: v for k, v in os.environ.items() if k != '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}
+    return [str(python), str(root / 'scripts' / 'run_all.py')], env
+
+
+def run_once(scenario: str, seed: int, out: Path, extra: tuple[str, ...] = (),
+             root: Path | None = None) -> dict[str, Any]:
+    """One live run (of the checkout at root, default this one); the figures bench
+    reports, from its report.json."""
+    cmd, env = checkout_command(root)
+    proc = subprocess.run([*cmd, '--scenario', scenario, '--seed',
                            str(seed), '--out', str(out), '--no-progress', *extra],
-                          capture_output=True, text=True)
+                          capture_output=True, text=True, env=env)
     if proc.returncode != 0:
         raise RuntimeError(f'{scenario}: {proc.stderr.strip().splitlines()[-1:]}')
     r = json.loads((out / 'report.json').read_text())
@@ -51,10 +70,14 @@ def write_high_rate_bag(path: Path, seed: int) -> Path:
     return path
 
 
-def replay_once(bag: Path, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
-    """One replay of a bag; its figures, from calibration.json."""
-    proc = subprocess.run([sys.executable, str(RUN_ALL), '--replay', str(bag), '--out',
-                           str(out), '--no-progress', *extra], capture_output=True, text=True)
+def replay_once(bag: Path, out: Path, extra: tuple[str, ...] = (),
+                root: Path | None = None) -> dict[str, Any]:
+    """One replay of a bag (by the checkout at root, default this one); its figures, from
+    calibration.json."""
+    cmd, env = checkout_command(root)
+    proc = subprocess.run([*cmd, '--replay', str(bag), '--out',
+                           str(out), '--no-progress', *extra], capture_output=True, text=True,
+                          env=env)
     if proc.returncode != 0:
         raise RuntimeError(f'replay: {proc.stderr.strip().splitlines()[-1:]}')
     doc = json.loads((out / 'calibration.json').read_text())
@@ -110,6 +133,42 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return med
 
 
+def comparison(name: str, ours: list[dict[str, Any]], theirs: list[dict[str, Any]],
+               against: Path) -> dict[str, Any]:
+    """Medians of runs alternated with another checkout's, and their ratios: of the
+    medians, and the median of the ratios of the runs made back to back."""
+    def loop_cpu(r: dict[str, Any]) -> float | None:
+        parts = [p['cpu_s'] - p['start_cpu_s'] for p in r['processes'].values()
+                 if p and 'start_cpu_s' in p]
+        return sum(parts) if parts else None
+
+    out: dict[str, Any] = {'against': str(against), 'runs': len(ours)}
+    for key, fn in (('rtf', lambda r: r['rtf']),
+                    ('rtf_per_loop_cpu', lambda r: r['sim_s'] / loop_cpu(r)
+                     if loop_cpu(r) else None)):
+        a = [fn(r) for r in ours]
+        b = [fn(r) for r in theirs]
+        if None in a or None in b:
+            continue
+        out[key] = {'this': a, 'against': b, 'median_this': statistics.median(a),
+                    'median_against': statistics.median(b),
+                    'ratio_of_medians': statistics.median(a) / statistics.median(b),
+                    'median_ratio': statistics.median(x / y for x, y in zip(a, b))}
+    lines = [f'{name}: this checkout against {against}, {len(ours)} runs each, alternated']
+    for key, label in (('rtf', 'real-time factor'),
+                       ('rtf_per_loop_cpu', 'sim s per node-loop CPU s')):
+        if key in out:
+            c = out[key]
+            lines.append(f"  {label:<27} this {c['median_this']:7.0f} "
+                         f"(runs {', '.join(f'{x:.0f}' for x in c['this'])}), against "
+                         f"{c['median_against']:7.0f} "
+                         f"(runs {', '.join(f'{x:.0f}' for x in c['against'])}); ratio of "
+                         f"medians {c['ratio_of_medians']:.2f}, median ratio "
+                         f"{c['median_ratio']:.2f}")
+    out['text'] = '\n'.join(lines)
+    return out
+
+
 def table(name: str, s: dict[str, Any]) -> str:
     lines = [f"{name}: median of {s['runs']} runs — {s['sim_s']:.0f} sim s in "
              f"{s['wall_s']:.1f} wall s, real-time factor {s['rtf']:.0f}x "
@@ -142,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
                          '2 Hz star tracker, three 40 s star-tracker gaps and NaN samples')
     ap.add_argument('--single-process', action='store_true',
                     help='run the nodes in one process (run_all.py --single-process)')
+    ap.add_argument('--against', type=Path, default=None, metavar='CHECKOUT',
+                    help='alternate every run with one of this other checkout of the project '
+                         '(e.g. the previous main) and print the ratios')
     ap.add_argument('--campaign', type=int, default=None, metavar='N',
                     help='campaign throughput: N seeds of the first scenario back to back, '
                          'then as one campaign (monte_carlo.py, one worker per core)')
@@ -174,20 +236,38 @@ def main(argv: list[str] | None = None) -> int:
                 print('recording the paper scenario for the replay ...', file=sys.stderr)
                 run_once('paper', args.seed, Path(tmp) / 'paper_for_replay')
                 bag = Path(tmp) / 'paper_for_replay' / 'bag'
-            runs = []
+            runs, other = [], []
             for i in range(args.runs):
+                if args.against:
+                    other.append(replay_once(bag, Path(tmp) / f'against_replay{i}',
+                                             extra + topics, args.against))
+                    print(f'replay run {i + 1} against: RTF {other[-1]["rtf"]:.0f}x',
+                          file=sys.stderr)
                 runs.append(replay_once(bag, Path(tmp) / f'replay{i}', extra + topics))
                 print(f'replay run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
             results['replay'] = summarise(runs)
             print(table(f'replay of {bag}{mode}', results['replay']), flush=True)
+            if args.against:
+                results['replay']['comparison'] = comparison('replay' + mode, runs, other,
+                                                             args.against)
+                print(results['replay']['comparison']['text'], flush=True)
             args.scenarios = ''
         for name in filter(None, args.scenarios.split(',')):
-            runs = []
+            runs, other = [], []
             for i in range(args.runs):
+                if args.against:
+                    other.append(run_once(name, args.seed, Path(tmp) / f'against_{name}{i}',
+                                          extra, args.against))
+                    print(f'{name} run {i + 1} against: RTF {other[-1]["rtf"]:.0f}x',
+                          file=sys.stderr)
                 runs.append(run_once(name, args.seed, Path(tmp) / f'{name}{i}', extra))
                 print(f'{name} run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
             results[name] = summarise(runs)
             print(table(name + mode, results[name]), flush=True)
+            if args.against:
+                results[name]['comparison'] = comparison(name + mode, runs, other,
+                                                         args.against)
+                print(results[name]['comparison']['text'], flush=True)
     if len(results) >= 2:
         names = list(results)
         a, b = results[names[0]], results[names[-1]]
