@@ -34,8 +34,13 @@ def checkout_command(root: Path | None) -> tuple[list[str], dict[str, str] | Non
     python = root / '.venv' / 'bin' / 'python'
     if not python.exists():
         raise RuntimeError(f'{root}: no .venv (run make venv there)')
-    # Its venv bootstraps the ROS libraries itself, once per process tree (see Makefile).
+    # Its venv bootstraps the ROS libraries itself, once per process tree (see Makefile),
+    # and must not find this venv's (its messages may differ) on the library path.
     env = {k: v for k, v in os.environ.items() if k != '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}
+    ours = os.path.realpath(sys.prefix) + os.sep
+    keep = [d for d in env.get('LD_LIBRARY_PATH', '').split(os.pathsep)
+            if d and not os.path.realpath(d).startswith(ours)]
+    env['LD_LIBRARY_PATH'] = os.pathsep.join(keep)
     return [str(python), str(root / 'scripts' / 'run_all.py')], env
 
 
