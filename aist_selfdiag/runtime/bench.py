@@ -26,11 +26,12 @@ RUN_ALL = ROOT / 'scripts' / 'run_all.py'
 HIGH_RATE_TOPICS = ('--imu-topic', '/imu/data', '--attitude-topic', '/st/attitude')
 
 
-def checkout_command(root: Path | None) -> tuple[list[str], dict[str, str] | None]:
-    """The command that starts run_all.py of a checkout (None: this one) and its
-    environment: another checkout runs with its own .venv."""
+def checkout_command(root: Path | None) -> tuple[list[str], dict[str, str] | None, Path]:
+    """The command that starts run_all.py of a checkout (None: this one), its environment
+    and its working directory: another checkout runs with its own .venv, in its own folder
+    (the node processes, ``python -m aist_selfdiag...``, import from there)."""
     if root is None:
-        return [sys.executable, str(RUN_ALL)], None
+        return [sys.executable, str(RUN_ALL)], None, ROOT
     python = root / '.venv' / 'bin' / 'python'
     if not python.exists():
         raise RuntimeError(f'{root}: no .venv (run make venv there)')
@@ -41,17 +42,17 @@ def checkout_command(root: Path | None) -> tuple[list[str], dict[str, str] | Non
     keep = [d for d in env.get('LD_LIBRARY_PATH', '').split(os.pathsep)
             if d and not os.path.realpath(d).startswith(ours)]
     env['LD_LIBRARY_PATH'] = os.pathsep.join(keep)
-    return [str(python), str(root / 'scripts' / 'run_all.py')], env
+    return [str(python), str(root / 'scripts' / 'run_all.py')], env, root
 
 
 def run_once(scenario: str, seed: int, out: Path, extra: tuple[str, ...] = (),
              root: Path | None = None) -> dict[str, Any]:
     """One live run (of the checkout at root, default this one); the figures bench
     reports, from its report.json."""
-    cmd, env = checkout_command(root)
+    cmd, env, cwd = checkout_command(root)
     proc = subprocess.run([*cmd, '--scenario', scenario, '--seed',
                            str(seed), '--out', str(out), '--no-progress', *extra],
-                          capture_output=True, text=True, env=env)
+                          capture_output=True, text=True, env=env, cwd=cwd)
     if proc.returncode != 0:
         raise RuntimeError(f'{scenario}: {proc.stderr.strip().splitlines()[-1:]}')
     r = json.loads((out / 'report.json').read_text())
@@ -79,10 +80,10 @@ def replay_once(bag: Path, out: Path, extra: tuple[str, ...] = (),
                 root: Path | None = None) -> dict[str, Any]:
     """One replay of a bag (by the checkout at root, default this one); its figures, from
     calibration.json."""
-    cmd, env = checkout_command(root)
+    cmd, env, cwd = checkout_command(root)
     proc = subprocess.run([*cmd, '--replay', str(bag), '--out',
                            str(out), '--no-progress', *extra], capture_output=True, text=True,
-                          env=env)
+                          env=env, cwd=cwd)
     if proc.returncode != 0:
         raise RuntimeError(f'replay: {proc.stderr.strip().splitlines()[-1:]}')
     doc = json.loads((out / 'calibration.json').read_text())
@@ -213,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
                     help='campaign throughput: N seeds of the first scenario back to back, '
                          'then as one campaign (monte_carlo.py, one worker per core)')
     args = ap.parse_args(argv)
+    if args.against is not None:
+        args.against = args.against.resolve()
     if args.campaign is not None:
         name = args.scenarios.split(',')[0]
         with tempfile.TemporaryDirectory(prefix='aist_bench_') as tmp:
@@ -231,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix='aist_bench_') as tmp:
         if args.replay:
-            bag = args.bag
+            bag = args.bag.resolve() if args.bag else None  # the runs start in their checkout
             topics: tuple[str, ...] = ()
             if args.high_rate:
                 print('writing the high-rate bag for the replay ...', file=sys.stderr)
