@@ -41,6 +41,7 @@ VECTORS = {
     'plant.fog.scale_factor_error': 3,
     'plant.fog.misalignment_rad': 6,
     'plant.fog.bias_deg_h': 3,
+    'plant.fog.asymmetric_scale_factor': 3,
     'fog.bias_instability_deg_h': 3,
     'fog.arw_deg_rt_h': 3,
     'star_tracker.boresight_body': 3,
@@ -59,8 +60,10 @@ POSITIVE = (
     'plant.disturbances.drag_area_m2', 'plant.disturbances.drag_coefficient',
     'plant.disturbances.srp_area_m2', 'noise.disturbance_time_s', 'noise.disturbance_angle_rad',
     'noise.wheel_friction_band_nms', 'noise.momentum_sigma_nms',
+    'calibrator.time_offset_prior_sigma_s', 'calibrator.asymmetric_scale_factor_prior_sigma_ppm',
 )
 NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
+                'star_tracker.latency_s', 'star_tracker.noise_rate_scale_deg_s',
                 'plant.wheels.friction_coulomb_nm', 'plant.wheels.friction_viscous_nm_per_nms',
                 'plant.wheels.momentum_quantum_nms', 'plant.environment.ap',
                 'plant.disturbances.srp_reflectivity',
@@ -128,6 +131,10 @@ def _check_knowledge(params: dict[str, Any]) -> None:
     except (KeyError, TypeError, ValueError):
         raise ConfigError('parameter orbit.epoch_utc must be an ISO 8601 date and time, e.g. '
                           "'2024-06-21T10:30:00'") from None
+    st_period = 1.0 / _number(params, 'star_tracker.rate_hz')
+    if _number(params, 'star_tracker.latency_s') >= st_period:
+        raise ConfigError(f'parameter star_tracker.latency_s must be below the star-tracker '
+                          f'period ({st_period:g} s)')
     latency = _number(params, 'controller.calibration_latency_s')
     period = 1.0 / _number(params, 'sim.control_rate_hz')
     if latency < period:

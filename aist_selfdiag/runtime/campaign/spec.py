@@ -32,8 +32,8 @@ RUN_ALL = ROOT / 'scripts' / 'run_all.py'
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 CANCEL_POLL_S = 2.0        # how often a running task asks whether the campaign was stopped
 SCENARIO_FIELDS = ('rate_deg_s', 'turns')
-ESTIMATE_KEYS = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad', 'sigma',
-                 'not_estimated')
+ESTIMATE_KEYS = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad', 'time_offset_s',
+                 'asymmetric_scale_factor', 'sigma', 'not_estimated', 'fixed')
 # Starts a run so that it receives SIGTERM when the task's thread (the Dask worker) dies,
 # whatever kills it: the run then stops its nodes itself (run_all.py handles SIGTERM).
 LAUNCHER = ('import ctypes, os, signal, sys\n'
@@ -200,7 +200,7 @@ def variants(scenario_text: str, params_text: str | None, sweep: dict[str, Any] 
 
 def validate_variant(var: dict[str, Any], seed: int, knowledge: str, tmp: Path) -> None:
     """Everything run_all.py checks before a node starts (ConfigError, one line)."""
-    from aist_selfdiag.runtime.orchestrator import LiveRun
+    from aist_selfdiag.runtime.orchestrator import LiveRun, parse_args
 
     scn = tmp / 'scenario.yaml'
     scn.write_text(var['scenario'])
@@ -208,9 +208,9 @@ def validate_variant(var: dict[str, Any], seed: int, knowledge: str, tmp: Path) 
     if var['params'] is not None:
         params = tmp / 'params.yaml'
         params.write_text(var['params'])
-    LiveRun(argparse.Namespace(scenario=str(scn), seed=seed, params=params,
-                               knowledge=knowledge, out=tmp / 'out', single_process=True,
-                               no_progress=True))
+    argv = ['--scenario', str(scn), '--seed', str(seed), '--knowledge', knowledge,
+            '--out', str(tmp / 'out'), '--single-process', '--no-progress']
+    LiveRun(parse_args(argv + (['--params', str(params)] if params is not None else [])))
 
 
 def define(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
