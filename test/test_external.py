@@ -74,13 +74,28 @@ def test_a_tls_block_without_a_ca_is_refused(tmp_path):
 
 
 def test_watch_reports_lost_and_doubled_nodes():
-    w = external.ExternalWatch(('calibrator', 'noise_estimator'))
-    assert w.update(['orchestrator', 'calibrator']) == ''
+    w = external.ExternalWatch(('calibrator', 'noise_estimator'), settle_s=3.0)
+    assert w.update(['orchestrator', 'calibrator'], now=0.0) == ''
     assert w.missing() == ['noise_estimator']
-    assert w.update(['calibrator', 'noise_estimator']) == ''
-    assert 'noise_estimator lost' in w.update(['calibrator'])
-    assert 'calibrator, noise_estimator lost' in w.update([])
+    assert w.update(['calibrator', 'noise_estimator'], now=1.0) == ''
+    assert w.update(['calibrator'], now=10.0) == ''
+    assert 'noise_estimator lost' in w.update(['calibrator'], now=13.0)  # no other went
+    assert 'calibrator, noise_estimator lost' in w.update([], now=13.5)
     assert 'calibrator is on the graph 2 times' in w.update(['calibrator', 'calibrator'])
+
+
+def test_watch_names_every_node_of_a_lost_host():
+    """The nodes of a host that is gone leave the graph up to an announcement period
+    apart; the loss is reported once they have had the time to go, all of them named."""
+    w = external.ExternalWatch(('calibrator', 'noise_estimator'), settle_s=3.0)
+    assert w.update(['calibrator', 'noise_estimator'], now=0.0) == ''
+    assert w.update(['calibrator'], now=10.0) == ''  # the first one gone: settling
+    assert w.update([], now=11.9) == ''
+    assert 'calibrator, noise_estimator lost' in w.update([], now=13.0)
+    back = external.ExternalWatch(('calibrator',), settle_s=3.0)
+    back.update(['calibrator'], now=0.0)
+    assert back.update([], now=1.0) == '' and back.update(['calibrator'], now=2.0) == ''
+    assert back.update([], now=4.5) == ''  # a new loss settles from its own start
 
 
 def test_external_names_are_nodes_of_the_run():

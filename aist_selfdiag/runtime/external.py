@@ -29,6 +29,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 import xml.etree.ElementTree as ET
 from collections import Counter
 from collections.abc import Iterable, Mapping
@@ -223,15 +224,28 @@ class DiscoveryServer:
         return self.proc.poll()
 
 
-class ExternalWatch:
-    """The external nodes on the graph: seen, lost, or there more than once."""
+# After a first node is lost, how long the others of its host may take to go too: each
+# process is its own participant with its own lease, the last announcement heard from each
+# up to one announcement period apart (2 s in peers.xml and tls.xml).
+LOSS_SETTLE_S = 3.0
 
-    def __init__(self, names: Iterable[str]):
+
+class ExternalWatch:
+    """The external nodes on the graph: seen, lost, or there more than once.
+
+    A loss is reported LOSS_SETTLE_S after it is first seen, naming every node lost by
+    then, so that a host that is gone is reported with all of its nodes."""
+
+    def __init__(self, names: Iterable[str], settle_s: float = LOSS_SETTLE_S):
         self.names = tuple(names)
         self.seen: set[str] = set()
+        self.settle_s = float(settle_s)
+        self._first_loss: float | None = None
 
-    def update(self, node_names: Iterable[str]) -> str:
-        """Takes the graph's node names; a failure message, or '' while all is well."""
+    def update(self, node_names: Iterable[str], now: float | None = None) -> str:
+        """Takes the graph's node names (at monotonic time now); a failure message, or ''
+        while all is well (or a loss is still settling)."""
+        now = time.monotonic() if now is None else now
         counts = Counter(node_names)
         twice = [n for n in self.names if counts[n] > 1]
         if twice:
@@ -239,10 +253,15 @@ class ExternalWatch:
                     '(started twice?)')
         self.seen.update(n for n in self.names if counts[n])
         lost = [n for n in self.names if n in self.seen and not counts[n]]
-        if lost:
-            return (f'external node{"s" if len(lost) > 1 else ""} {", ".join(lost)} lost: '
-                    'no longer on the graph (its process, host or link is gone)')
-        return ''
+        if not lost:
+            self._first_loss = None
+            return ''
+        if self._first_loss is None:
+            self._first_loss = now
+        if now - self._first_loss < self.settle_s:
+            return ''
+        return (f'external node{"s" if len(lost) > 1 else ""} {", ".join(lost)} lost: '
+                'no longer on the graph (its process, host or link is gone)')
 
     def missing(self) -> list[str]:
         """External nodes not seen on the graph yet."""
