@@ -79,6 +79,18 @@ class SlewProfile:
         rem = self.duration - tau
         return abs(self.angle) - 0.5 * a * rem * rem, a * rem, -a
 
+    def angles(self, t: np.ndarray) -> np.ndarray:
+        """Signed angle turned (rad) at times t (s), vectorised: zero before the slew, the
+        whole angle after it (the profile of reference)."""
+        t = np.asarray(t, dtype=float)
+        a, ta, tc, peak = self.accel, self._t_acc, self._t_cruise, self._peak
+        tau = np.clip(t - self.t_start, 0.0, self.duration)
+        rem = self.duration - tau
+        theta = np.where(tau < ta, 0.5 * a * tau * tau,
+                         np.where(tau < ta + tc, 0.5 * peak * ta + peak * (tau - ta),
+                                  abs(self.angle) - 0.5 * a * rem * rem))
+        return self._sign * theta
+
     def reference(
         self, t: float, horizon_s: float = 0.0
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -99,6 +99,18 @@
     calibrator.estimate_asymmetric_scale_factor: true  # per FOG, (k+ - k-) / 2
     calibrator.asymmetric_scale_factor_prior_sigma_ppm: 1000.0  # [assumed] 1-sigma prior
                                               # around zero
+    # The adaptive calibration phase (scenario key "adaptive", onboard.turn_planner): each
+    # next turn is the one whose predicted sigmas leave the smallest largest ratio
+    # sigma / threshold; the phase ends when that ratio is below 1 (or at its budget). The
+    # defaults are what quick's six fixed turns reach (synthetic: sigma 6-11 ppm, 0.02
+    # deg/h, 1.2-2.1 arcsec, 0.15 ms, 7-11 ppm).
+    calibration.adaptive.threshold_scale_factor_ppm: 20.0   # 1-sigma goal, ppm
+    calibration.adaptive.threshold_bias_deg_h: 0.05          # 1-sigma goal, deg/h (the
+                                              # wander's 0.02 deg/h is a floor)
+    calibration.adaptive.threshold_misalignment_arcsec: 5.0  # 1-sigma goal, arcsec
+    calibration.adaptive.threshold_time_offset_ms: 1.0       # 1-sigma goal, ms; 0: none
+    calibration.adaptive.threshold_asymmetric_ppm: 20.0      # 1-sigma goal, ppm; 0: none
+    calibration.adaptive.diagonals: false     # also the eight (+-1, +-1, +-1) turn axes
     diagnosis.mismatch_warn_deg_s: 3.0e-4     # |segment mismatch| of a channel for WARN
     diagnosis.mismatch_error_deg_s: 1.5e-3    # ... and for ERROR
     diagnosis.noise_warn_ratio: 1.5           # noise sigma / datasheet sigma for WARN

@@ -18,6 +18,7 @@ from aist_selfdiag.common.units import ARCSEC, DEG, DEG_H, DEG_RT_H
 from aist_selfdiag.onboard.control import ControllerParams
 from aist_selfdiag.onboard.diagnosis import DiagnosisThresholds
 from aist_selfdiag.onboard.faults import FaultThresholds
+from aist_selfdiag.onboard.turn_planner import PlannerSettings, Thresholds
 from aist_selfdiag.runtime.config import num, vec
 
 
@@ -135,3 +136,22 @@ def fault_thresholds(p: dict[str, Any]) -> FaultThresholds:
         jump_rad_s=num(p, 'diagnosis.fault_jump_deg_h') * DEG_H,
         jump_rate_allowance=num(p, 'diagnosis.fault_jump_rate_allowance'),
         st_dropout_s=num(p, 'diagnosis.st_dropout_s'))
+
+
+def adaptive_thresholds(p: dict[str, Any]) -> Thresholds:
+    """The adaptive calibration phase's 1-sigma goals (a zero optional one: no goal)."""
+    t_ms = num(p, 'calibration.adaptive.threshold_time_offset_ms')
+    a_ppm = num(p, 'calibration.adaptive.threshold_asymmetric_ppm')
+    return Thresholds(
+        scale_factor_error=num(p, 'calibration.adaptive.threshold_scale_factor_ppm') * 1e-6,
+        bias_rad_s=num(p, 'calibration.adaptive.threshold_bias_deg_h') * DEG_H,
+        misalignment_rad=num(p, 'calibration.adaptive.threshold_misalignment_arcsec') * ARCSEC,
+        time_offset_s=t_ms * 1e-3 if t_ms > 0.0 else None,
+        asymmetric_scale_factor=a_ppm * 1e-6 if a_ppm > 0.0 else None)
+
+
+def planner_settings(p: dict[str, Any]) -> PlannerSettings:
+    """What the turn planner knows of the slews and the star tracker (nominal)."""
+    st = nominal_star_tracker(p)
+    return PlannerSettings(accel_rad_s2=num(p, 'controller.max_accel_deg_s2') * DEG,
+                           st_period_s=1.0 / st.rate_hz, st_max_rate_rad_s=st.max_rate_rad_s)

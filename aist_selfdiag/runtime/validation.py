@@ -61,6 +61,8 @@ POSITIVE = (
     'plant.disturbances.srp_area_m2', 'noise.disturbance_time_s', 'noise.disturbance_angle_rad',
     'noise.wheel_friction_band_nms', 'noise.momentum_sigma_nms',
     'calibrator.time_offset_prior_sigma_s', 'calibrator.asymmetric_scale_factor_prior_sigma_ppm',
+    'calibration.adaptive.threshold_scale_factor_ppm', 'calibration.adaptive.threshold_bias_deg_h',
+    'calibration.adaptive.threshold_misalignment_arcsec',
 )
 NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
                 'star_tracker.latency_s', 'star_tracker.noise_rate_scale_deg_s',
@@ -68,7 +70,9 @@ NON_NEGATIVE = ('fog.bias_correlation_time_s', 'diagnosis.min_segment_s',
                 'plant.wheels.momentum_quantum_nms', 'plant.environment.ap',
                 'plant.disturbances.srp_reflectivity',
                 'sim.follower_batch_ms',
-                'diagnosis.fault_stuck_tolerance', 'diagnosis.fault_jump_rate_allowance')
+                'diagnosis.fault_stuck_tolerance', 'diagnosis.fault_jump_rate_allowance',
+                'calibration.adaptive.threshold_time_offset_ms',
+                'calibration.adaptive.threshold_asymmetric_ppm')
 ON_FOG_GRID = ('sim.follower_status_period_s', 'noise.estimate_period_s',
                'calibrator.result_period_s', 'calibrator.diagnostics_period_s')
 AT_LEAST = (('diagnosis.mismatch_error_deg_s', 'diagnosis.mismatch_warn_deg_s'),

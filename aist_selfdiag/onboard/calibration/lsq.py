@@ -635,6 +635,11 @@ class LsqCalibrator:
                          bias_now_rad_s=p[_B] + self._gm, sigma_bias_now_rad_s=s_now)
 
     @property
+    def time_ns(self) -> int | None:
+        """Time of the state (the last sample taken), ns; None before the first fix."""
+        return self._t_ns
+
+    @property
     def attitude_covariance(self) -> np.ndarray:
         """Covariance (3, 3) of the attitude error, rad^2, body frame, as last propagated."""
         return self._P[:3, :3].copy()

@@ -1,0 +1,209 @@
+#!/usr/bin/env python3
+"""The adaptive calibration phase against the fixed turns, without ROS: how long each takes
+to bring the least-squares calibrator's largest sigma / threshold ratio down.
+
+Both start like quick: a hold (acquire, 200 s) then the calibration phase with a 10 s delay.
+The fixed phase flies quick's six turns (60 deg about X, Y, Z out and back at 1 deg/s,
+0.02 deg/s^2, 15 s dwells; with --with-calibrate also quick's three 60 deg turns about Z,
+10 s dwells). The adaptive phase flies turns of the same angle, rate and dwell, each chosen
+on board by onboard.turn_planner from the calibrator's state, until the largest ratio is at
+or below what the fixed phase ended with, or at most --max-turns turns. The data are the
+kinematic synthetic turns (plant.synthetic: datasheet FOG errors with asymmetric scale
+factors, star tracker with 40 ms latency and its rate noise law), so this is the
+kinematic case: the turns are flown exactly; the calibrator knows only the nominal
+parameters. For each seed it prints the fixed phase's time and final largest ratio, the
+adaptive phase's time to reach that ratio and its turns, and the decisions' CPU time;
+--out writes the table as Markdown.
+
+    .venv/bin/python scripts/adaptive_compare.py --seeds 10 --out docs/adaptive_turns.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from aist_selfdiag.common.units import DEG  # noqa: E402
+from aist_selfdiag.onboard.calibration import LsqCalibrator  # noqa: E402
+from aist_selfdiag.onboard.nominal import (  # noqa: E402
+    adaptive_thresholds,
+    lsq_options,
+    nominal_fog,
+    nominal_star_tracker,
+    planner_settings,
+)
+from aist_selfdiag.onboard.turn_planner import (  # noqa: E402
+    TurnPlanner,
+    candidate_turns,
+    largest,
+    sigma_ratios,
+)
+from aist_selfdiag.plant.fog import datasheet_defaults  # noqa: E402
+from aist_selfdiag.plant.star_tracker import StarTrackerParams  # noqa: E402
+from aist_selfdiag.plant.synthetic import interleave, synthetic_run  # noqa: E402
+from aist_selfdiag.runtime.config import load_params  # noqa: E402
+
+HOLD_S, DELAY_S = 200.0, 10.0
+ANGLE_DEG, RATE_DEG_S, DWELL_S, ACCEL_DEG_S2 = 60.0, 1.0, 15.0, 0.02
+ASYM = np.array([5e-5, -4e-5, 6e-5])  # the plant's asymmetric scale factors (params.yaml)
+EVAL_NS = 1_000_000_000  # the largest ratio is read every second of data
+
+
+def _fixed_plan(with_calibrate: bool) -> list[tuple]:
+    plan = [(tuple(ax), s * ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, DWELL_S)
+            for ax in np.eye(3) for s in (1.0, -1.0)]
+    if with_calibrate:
+        plan += [((0.0, 0.0, 1.0), s * ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, 10.0)
+                 for s in (1.0, -1.0, 1.0)]
+    return plan
+
+
+class Flight:
+    """One seed's data, generated turn by turn (the streams' prefixes do not depend on the
+    plan's length), fed to an on-board LsqCalibrator; the largest ratio every second."""
+
+    def __init__(self, seed: int, params: dict) -> None:
+        self.seed = seed
+        fog, st = nominal_fog(params), nominal_star_tracker(params)
+        self.cal = LsqCalibrator(fog.nominal_axes, fog.arw_rad_rt_s, fog.bias_instability_rad_s,
+                                 fog.bias_correlation_time_s, st.sigma_cross_rad,
+                                 st.sigma_about_rad, st.boresight_body, **lsq_options(params))
+        self.fog_truth = dataclasses.replace(datasheet_defaults(), asymmetric_scale_factor=ASYM)
+        self.st_truth = StarTrackerParams(latency_s=st.latency_s,
+                                          noise_rate_scale_rad_s=st.noise_rate_scale_rad_s)
+        self.thresholds = adaptive_thresholds(params)
+        self.plan: list[tuple] = []
+        self.fed_ns = -1
+        self.history: list[tuple[float, float]] = []  # (t s, largest ratio)
+        self.next_eval = 0
+
+    def fly(self, item: tuple | None = None) -> float:
+        """Appends a turn (or none: the hold alone) and feeds its data; the plan's end, s."""
+        if item is not None:
+            self.plan.append(item)
+        run = synthetic_run(self.seed, self.fog_truth, self.st_truth, plan=self.plan,
+                            hold0_s=HOLD_S + DELAY_S)
+        cal = self.cal
+        for ev in interleave(run):
+            if ev[1] <= self.fed_ns:
+                continue
+            if ev[0] == 'gyro':
+                cal.add_gyro(ev[1], ev[2], ev[3])
+            else:
+                cal.add_star_tracker(ev[1], ev[2])
+            if ev[1] >= self.next_eval:
+                self.next_eval = ev[1] + EVAL_NS
+                r = largest(sigma_ratios(cal.estimate(), self.thresholds))[1]
+                self.history.append((ev[1] * 1e-9, r))
+        self.fed_ns = int(max(run['t_gyro_ns'][-1], run['t_st_ns'][-1]))
+        return run['duration_s']
+
+    def ratio(self) -> float:
+        return largest(sigma_ratios(self.cal.estimate(), self.thresholds))[1]
+
+    def first_below(self, level: float) -> float:
+        """The first time (s) the largest ratio was at or below level (inf: never)."""
+        return next((t for t, r in self.history if r <= level), math.inf)
+
+
+def compare(seed: int, params: dict, with_calibrate: bool, max_turns: int,
+            diagonals: bool) -> dict:
+    """One seed: the fixed phase, then the adaptive phase to the fixed phase's final ratio."""
+    fixed = Flight(seed, params)
+    fixed.fly()
+    for item in _fixed_plan(with_calibrate):
+        t_end = fixed.fly(item)
+    fixed_time = t_end - HOLD_S
+    goal = fixed.ratio()
+    ada = Flight(seed, params)
+    ada.fly()
+    planner = TurnPlanner(ada.thresholds, planner_settings(params))
+    turns = candidate_turns(ANGLE_DEG * DEG, RATE_DEG_S * DEG, DWELL_S, diagonals)
+    names, cpu = [], []
+    for _ in range(max_turns):
+        d = planner.decide(ada.cal, turns, goal=goal)
+        cpu.append(d.cpu_s)
+        if d.turn is None:
+            break
+        names.append(d.turn.name)
+        sign = 1.0 if d.turn.angle_rad >= 0 else -1.0
+        ada.fly((d.turn.axis_body, sign * ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, DWELL_S))
+    reached = ada.first_below(goal)
+    return {'seed': seed, 'fixed_s': fixed_time, 'goal': goal,
+            'adaptive_s': reached - HOLD_S, 'turns': names,
+            'cpu_max_s': max(cpu), 'cpu_mean_s': float(np.mean(cpu)),
+            'final_ratio': ada.ratio(),
+            'limit': largest(sigma_ratios(fixed.cal.estimate(), fixed.thresholds))[0]}
+
+
+def markdown(rows: list[dict], command: str, args: argparse.Namespace) -> str:
+    frac = [r['adaptive_s'] / r['fixed_s'] for r in rows]
+    lines = [
+        '# The adaptive calibration phase against the fixed turns',
+        '',
+        'Command (about 20 s of CPU per seed):',
+        '',
+        f'    {command}',
+        '',
+        'Kinematic synthetic data (plant.synthetic: the turns flown exactly, datasheet FOG '
+        'errors with asymmetric scale factors, star tracker with its latency and rate noise '
+        'law); the on-board least-squares calibrator and turn planner know only the nominal '
+        'parameters. Thresholds: params.yaml calibration.adaptive.*. Both phases start after '
+        f'a {HOLD_S:g} s hold with a {DELAY_S:g} s delay; turns {ANGLE_DEG:g} deg at '
+        f'{RATE_DEG_S:g} deg/s, {ACCEL_DEG_S2:g} deg/s^2, {DWELL_S:g} s dwells. Fixed: '
+        + ("quick's six turns and its three calibration turns about Z"
+           if args.with_calibrate else "quick's six turns (X, Y, Z out and back)")
+        + '. Adaptive: time from the phase start until its largest sigma / threshold ratio '
+        'is at or below the fixed phase\'s final one (read every second).',
+        '',
+        '| seed | fixed phase s | fixed final largest ratio (parameter) | adaptive s to reach it '
+        '| adaptive / fixed | adaptive turns | decision CPU s (max) |',
+        '| --- | --- | --- | --- | --- | --- | --- |',
+    ]
+    for r, f in zip(rows, frac):
+        lines.append(f"| {r['seed']} | {r['fixed_s']:.0f} | {r['goal']:.3f} ({r['limit']}) | "
+                     f"{r['adaptive_s']:.0f} | {f:.0%} | {' '.join(r['turns'])} | "
+                     f"{r['cpu_max_s']:.2f} |")
+    lines += ['', f'Adaptive / fixed time over {len(rows)} seeds: mean {np.mean(frac):.0%}, '
+              f'max {np.max(frac):.0%} (acceptance: at most 60 %).', '']
+    return '\n'.join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seeds', type=int, default=10)
+    ap.add_argument('--first-seed', type=int, default=0)
+    ap.add_argument('--with-calibrate', action='store_true',
+                    help="the fixed phase also flies quick's three calibration turns")
+    ap.add_argument('--diagonals', action='store_true',
+                    help='the adaptive phase may also turn about the (+-1, +-1, +-1) axes')
+    ap.add_argument('--max-turns', type=int, default=12)
+    ap.add_argument('--out', type=Path, default=None, help='write the table (Markdown)')
+    args = ap.parse_args()
+    params = load_params(None)
+    rows = []
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        t0 = time.perf_counter()
+        r = compare(seed, params, args.with_calibrate, args.max_turns, args.diagonals)
+        rows.append(r)
+        print(f"seed {seed}: fixed {r['fixed_s']:.0f} s to {r['goal']:.3f} ({r['limit']}); "
+              f"adaptive {r['adaptive_s']:.0f} s ({r['adaptive_s'] / r['fixed_s']:.0%}), "
+              f"turns {' '.join(r['turns'])}; decision CPU max {r['cpu_max_s']:.2f} s, "
+              f"mean {r['cpu_mean_s']:.2f} s; {time.perf_counter() - t0:.0f} s wall",
+              flush=True)
+    if args.out is not None:
+        command = '.venv/bin/python scripts/adaptive_compare.py ' + ' '.join(sys.argv[1:])
+        args.out.write_text(markdown(rows, command, args))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

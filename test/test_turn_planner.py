@@ -1,0 +1,186 @@
+"""The adaptive calibration phase's turn planner (onboard.turn_planner) on synthetic turns.
+
+The planner predicts the calibrator's sigmas after a candidate turn by feeding a copy the
+noise-free data its estimate expects; here the same turn is really flown on synthetic data
+(plant.synthetic: datasheet FOG errors with asymmetric scale factors, star tracker with a
+latency and its rate noise law) and fed to a copy of the same calibrator. Short turns
+(30 deg, 1 deg/s, 0.5 deg/s^2, 5 s dwells) keep the module at about 10 s; no ROS.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from aist_selfdiag.common.slew import SlewProfile
+from aist_selfdiag.onboard.calibration import LsqCalibrator
+from aist_selfdiag.onboard.turn_planner import (
+    TIE_FRACTION,
+    PlannerSettings,
+    Thresholds,
+    Turn,
+    TurnPlanner,
+    candidate_turns,
+    largest,
+    sigma_ratios,
+)
+from aist_selfdiag.plant.fog import datasheet_defaults
+from aist_selfdiag.plant.star_tracker import StarTrackerParams
+from aist_selfdiag.plant.synthetic import interleave, synthetic_run
+
+DEG = math.pi / 180.0
+ARCSEC = DEG / 3600.0
+FOG = dataclasses.replace(datasheet_defaults(),
+                          asymmetric_scale_factor=np.array([5e-5, -4e-5, 6e-5]))
+ST = StarTrackerParams(latency_s=0.043, noise_rate_scale_rad_s=DEG)
+ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, DWELL_S, HOLD_S = 30.0, 1.0, 0.5, 5.0, 20.0
+THRESHOLDS = Thresholds(scale_factor_error=20e-6, bias_rad_s=0.05 * DEG / 3600.0,
+                        misalignment_rad=5.0 * ARCSEC, time_offset_s=1e-3,
+                        asymmetric_scale_factor=20e-6)
+SETTINGS = PlannerSettings(accel_rad_s2=ACCEL_DEG_S2 * DEG, st_period_s=1.0 / ST.rate_hz,
+                           st_max_rate_rad_s=ST.max_rate_rad_s)
+TURNS = candidate_turns(ANGLE_DEG * DEG, RATE_DEG_S * DEG, DWELL_S)
+X, Y, Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+# The predicted sigma must be the flown one's to within this: below the planner's tie
+# fraction, so that no ranking it makes can turn on the prediction's own error.
+PREDICTION_REL = TIE_FRACTION
+
+
+def make_lsq(**kw) -> LsqCalibrator:
+    """The calibrator as the flight software builds it (datasheet values, never the truth)."""
+    opts = dict(time_offset_prior_s=0.040, st_noise_rate_scale_rad_s=DEG)
+    opts.update(kw)
+    return LsqCalibrator(FOG.nominal_axes, FOG.arw_rad_rt_s, FOG.bias_instability_rad_s,
+                         FOG.bias_correlation_time_s, ST.sigma_cross_rad, ST.sigma_about_rad,
+                         ST.boresight_body, **opts)
+
+
+def plan_of(*turns: tuple[tuple[float, float, float], float]) -> list[tuple]:
+    return [(axis, sign * ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, DWELL_S) for axis, sign in turns]
+
+
+def feed_after(cal: LsqCalibrator, run: dict, t_from_ns: int) -> int:
+    """Feeds the run's samples after t_from_ns; returns the last stamp fed."""
+    for ev in interleave(run):
+        if ev[1] <= t_from_ns:
+            continue
+        if ev[0] == 'gyro':
+            cal.add_gyro(ev[1], ev[2], ev[3])
+        else:
+            cal.add_star_tracker(ev[1], ev[2])
+    return int(max(run['t_gyro_ns'][-1], run['t_st_ns'][-1]))
+
+
+def flown(seed: int, plan: list[tuple], **kw) -> tuple[LsqCalibrator, int]:
+    cal = make_lsq(**kw)
+    end = feed_after(cal, synthetic_run(seed, FOG, ST, plan=plan, hold0_s=HOLD_S), -1)
+    return cal, end
+
+
+def fly_one_more(cal: LsqCalibrator, end_ns: int, seed: int, plan: list[tuple],
+                 turn: Turn) -> LsqCalibrator:
+    """A copy of cal after turn really flown (synthetic data: the same streams, one turn more)."""
+    sign = 1.0 if max(turn.axis_body, key=abs) > 0 else -1.0
+    axis = tuple(abs(c) for c in turn.axis_body)
+    more = plan + [(axis, sign * ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, DWELL_S)]
+    out = copy.deepcopy(cal)
+    feed_after(out, synthetic_run(seed, FOG, ST, plan=more, hold0_s=HOLD_S), end_ns)
+    return out
+
+
+def sigmas(est) -> np.ndarray:
+    return np.concatenate([est.sigma_scale_factor_error, est.sigma_bias_rad_s,
+                           est.sigma_misalignment_rad.ravel(), [est.sigma_time_offset_s],
+                           est.sigma_asymmetric_scale_factor])
+
+
+@pytest.fixture(scope='module')
+def after_x():
+    plan = plan_of((X, 1.0), (X, -1.0))
+    return (*flown(5, plan), plan)
+
+
+@pytest.fixture(scope='module')
+def after_xy():
+    plan = plan_of((X, 1.0), (X, -1.0), (Y, 1.0), (Y, -1.0))
+    return (*flown(7, plan), plan)
+
+
+def test_slew_angles_follow_the_reference_profile():
+    prof = SlewProfile([0.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0], -0.5, 0.02, 1e-3, 3.0)
+    t = np.linspace(0.0, prof.t_end + 5.0, 301)
+    want = [prof.reference(s)[0] for s in t]  # q = exp(axis angle / 2): y = sin(angle / 2)
+    got = prof.angles(t)
+    assert np.allclose(np.sin(got / 2.0), [q[1] for q in want], atol=1e-12)
+    assert got[0] == 0.0 and got[-1] == pytest.approx(-0.5, abs=1e-15)
+
+
+def test_ratios_are_sigma_over_threshold_by_name(after_xy):
+    est = after_xy[0].estimate()
+    r = sigma_ratios(est, THRESHOLDS)
+    assert len(r) == 3 + 3 + 6 + 1 + 3
+    assert r['misalignment_rad[1][0]'] == est.sigma_misalignment_rad[1, 0] / (5.0 * ARCSEC)
+    assert r['scale_factor_error[2]'] == est.sigma_scale_factor_error[2] / 20e-6
+    assert r['time_offset_s'] == est.sigma_time_offset_s / 1e-3
+    # no goal, or the group not estimated: not a criterion
+    fewer = dataclasses.replace(THRESHOLDS, asymmetric_scale_factor=None)
+    assert not any(k.startswith('asym') for k in sigma_ratios(est, fewer))
+    fixed = make_lsq(estimate_time_offset=False).estimate()
+    assert 'time_offset_s' not in sigma_ratios(fixed, THRESHOLDS)
+    name, value = largest(r)
+    assert value == max(r.values()) and r[name] == value
+
+
+def test_after_turns_about_x_only_the_planner_picks_y_or_z(after_x):
+    cal, _, _ = after_x
+    before = sigmas(cal.estimate())
+    d = TurnPlanner(THRESHOLDS, SETTINGS).decide(cal, TURNS)
+    assert d.reason == 'chosen' and d.turn.name in ('+Y', '-Y', '+Z', '-Z')
+    assert np.array_equal(sigmas(cal.estimate()), before)  # the planner works on a copy
+    # a turn about X again leaves s_2 and s_3 at their prior: no better than any other
+    assert d.predicted['+X'][1] >= d.predicted[d.turn.name][1]
+
+
+@pytest.mark.parametrize('name', ['+Z', '-Z'])
+def test_predicted_sigmas_are_those_of_the_turn_flown(after_xy, name):
+    cal, end, plan = after_xy
+    turn = next(t for t in TURNS if t.name == name)
+    predicted = sigmas(TurnPlanner(THRESHOLDS, SETTINGS).predict(cal, turn))
+    real = sigmas(fly_one_more(cal, end, 7, plan, turn).estimate())
+    before = sigmas(cal.estimate())
+    assert np.all(np.abs(predicted / real - 1.0) < PREDICTION_REL)
+    # the turn did teach s_3 something (not a vacuous match): from its prior (1e-2) to
+    # that of the asymmetric factor it is not yet told apart from (1e-3)
+    assert real[2] < 0.15 * before[2]
+
+
+def test_the_chosen_turn_shrinks_the_largest_ratio_most(after_xy):
+    """Every candidate flown for real: the chosen one leaves a largest ratio no larger than
+    any other's (up to the tie fraction the planner counts as equal)."""
+    cal, end, plan = after_xy
+    d = TurnPlanner(THRESHOLDS, SETTINGS).decide(cal, TURNS)
+    real = {t.name: largest(sigma_ratios(fly_one_more(cal, end, 7, plan, t).estimate(),
+                                         THRESHOLDS))[1] for t in TURNS}
+    assert d.turn.name in ('+Z', '-Z')
+    assert real[d.turn.name] <= min(real.values()) * (1.0 + TIE_FRACTION)
+    assert real[d.turn.name] < largest(sigma_ratios(cal.estimate(), THRESHOLDS))[1]
+
+
+def test_stop_rules(after_xy):
+    cal = after_xy[0]
+    planner = TurnPlanner(THRESHOLDS, SETTINGS)
+    duration = TURNS[0].duration_s(SETTINGS.accel_rad_s2)
+    assert duration == pytest.approx(30.0 + 2.0 + DWELL_S)  # 1 deg/s over 28 deg, 2 s ramps
+    loose = Thresholds(1.0, 1.0, 1.0, 1.0, 1.0)
+    d = TurnPlanner(loose, SETTINGS).decide(cal, TURNS)
+    assert (d.turn, d.reason) == (None, 'thresholds_met') and d.largest_now[1] < 1.0
+    d = planner.decide(cal, TURNS, remaining_s=duration - 0.1)
+    assert (d.turn, d.reason) == (None, 'budget')
+    d = planner.decide(cal, TURNS, turns_left=0)
+    assert (d.turn, d.reason) == (None, 'max_turns')
+    d = planner.decide(cal, TURNS, remaining_s=duration)
+    assert d.reason == 'chosen' and d.to_dict()['turn']['name'] == d.turn.name
