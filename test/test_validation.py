@@ -194,6 +194,13 @@ def _slew(doc: dict[str, Any], j: int, **changes: Any) -> dict[str, Any]:
     return doc
 
 
+def _adaptive(doc: dict[str, Any], block: Any) -> dict[str, Any]:
+    """The turns phase as an adaptive one (no slews) with this adaptive block."""
+    del doc['phases'][1]['slews']
+    doc['phases'][1]['adaptive'] = block
+    return doc
+
+
 def _without(doc: dict[str, Any], key: str, i: int | None = None,
              j: int | None = None) -> dict[str, Any]:
     target = doc if i is None else doc['phases'][i]
@@ -237,6 +244,28 @@ SCENARIO_CASES = {
     'duration_string': (lambda d: d.update(duration_s='long') or d, ('duration_s', 'number')),
     'no_phases': (lambda d: d.update(phases=[]) or d, ('phases',)),
     'phases_missing': (lambda d: _without(d, 'phases'), ('phases',)),
+    'adaptive_with_slews': (lambda d: _phase(d, 1, adaptive={'angle_deg': 30.0}),
+                            ("'turns'", 'adaptive', 'slews')),
+    'adaptive_not_mapping': (lambda d: _adaptive(d, 5), ("'turns' adaptive", 'mapping')),
+    'adaptive_key_unknown': (lambda d: _adaptive(d, {'angle_deg': 30.0, 'axis': 'X'}),
+                             ("'turns' adaptive", "'axis'")),
+    'adaptive_angle_missing': (lambda d: _adaptive(d, {'max_turns': 3}),
+                               ("'turns' adaptive", 'angle_deg')),
+    'adaptive_angle_zero': (lambda d: _adaptive(d, {'angle_deg': 0.0}),
+                            ("'turns' adaptive", 'angle_deg')),
+    'adaptive_turns_zero': (lambda d: _adaptive(d, {'angle_deg': 30.0, 'max_turns': 0}),
+                            ("'turns' adaptive", 'max_turns')),
+    'adaptive_turns_fraction': (lambda d: _adaptive(d, {'angle_deg': 30.0, 'max_turns': 2.5}),
+                                ("'turns' adaptive", 'max_turns')),
+    'adaptive_budget_too_long': (lambda d: _adaptive(d, {'angle_deg': 30.0, 'budget_s': 195.0}),
+                                 ("'turns' adaptive", 'budget_s', '190')),
+    'adaptive_rate_negative': (lambda d: _adaptive(d, {'angle_deg': 30.0, 'rate_deg_s': -1.0}),
+                               ("'turns' adaptive", 'rate_deg_s')),
+    'adaptive_dwell_string': (lambda d: _adaptive(d, {'angle_deg': 30.0, 'dwell_s': 'long'}),
+                              ("'turns' adaptive", 'numbers')),
+    'adaptive_diagonals_not_bool': (lambda d: _adaptive(d, {'angle_deg': 30.0,
+                                                            'diagonals': 'yes'}),
+                                    ("'turns' adaptive", 'diagonals')),
 }
 
 
@@ -350,6 +379,11 @@ def test_base_scenario_and_packaged_ones_load(tmp_path):
     assert [p.name for p in sc.phases] == ['hold', 'turns'] and sc.duration_s == 300.0
     for name in ('paper', 'quick'):
         load_scenario(name)
+    ada = load_scenario('quick_adaptive')
+    cal = next(p for p in ada.phases if p.adaptive is not None)
+    quick = load_scenario('quick')
+    assert ada.phases[0] == quick.phases[0] and not cal.slews
+    assert cal.adaptive.budget_s <= cal.end_s - cal.start_s - cal.start_delay_s
 
 
 @pytest.mark.parametrize('name', sorted(SCENARIO_CASES))

@@ -422,6 +422,11 @@ class LiveRun:
         self.scenario: Scenario = load_scenario(
             args.scenario, num(self.params, 'controller.default_rate_deg_s'))
         nominal_fog(self.params)  # validates the FOG block before anything starts
+        adaptive = [p.name for p in self.scenario.phases if p.adaptive is not None]
+        if adaptive:  # the live graph does not sequence chosen turns yet
+            raise ConfigError(f'scenario phase {adaptive[0]!r}: adaptive phases are not yet '
+                              'flown by the live graph (scripts/adaptive_compare.py flies '
+                              'them without ROS)')
         self.profile = (getattr(args, 'knowledge', None) or self.scenario.knowledge
                         or str(self.params['knowledge.profile']))
         self.truth = draw_truth(self.params, self.profile)

@@ -1,5 +1,6 @@
-"""Scenarios: YAML files of consecutive phases, each a list of eigenaxis slews, and
-optionally a list of sensor faults (see plant.faults)."""
+"""Scenarios: YAML files of consecutive phases, each a list of eigenaxis slews or an
+adaptive calibration (turns chosen on board, onboard.turn_planner), and optionally a list
+of sensor faults (see plant.faults)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ from aist_selfdiag.runtime.knowledge import PROFILES
 
 AXES = {'X': (1.0, 0.0, 0.0), 'Y': (0.0, 1.0, 0.0), 'Z': (0.0, 0.0, 1.0)}
 PHASE_KEYS = {'name', 'start_s', 'end_s', 'start_delay_s', 'slews', 'fallback_axis',
-              'apply_calibration'}
+              'apply_calibration', 'adaptive'}
+ADAPTIVE_KEYS = {'max_turns', 'budget_s', 'angle_deg', 'rate_deg_s', 'dwell_s', 'diagonals'}
 SLEW_KEYS = {'kind', 'axis', 'angle_deg', 'rate_deg_s', 'dwell_s'}
 SCENARIO_KEYS = {'name', 'description', 'duration_s', 'phases', 'faults', 'knowledge'}
 
@@ -32,6 +34,21 @@ class SlewSpec:
 
 
 @dataclass(frozen=True)
+class AdaptiveSpec:
+    """An adaptive calibration phase: up to max_turns turns of angle_deg (> 0) at rate_deg_s,
+    each followed by dwell_s, about the body axis the on-board planner chooses (+-X, +-Y,
+    +-Z; with diagonals also (+-1, +-1, +-1)), within budget_s from the phase's start delay;
+    it ends early once every sigma is below its threshold."""
+
+    max_turns: int
+    budget_s: float
+    angle_deg: float
+    rate_deg_s: float
+    dwell_s: float
+    diagonals: bool = False
+
+
+@dataclass(frozen=True)
 class Phase:
     """A scenario phase: [start_s, end_s) of simulated time."""
 
@@ -42,6 +59,7 @@ class Phase:
     slews: tuple[SlewSpec, ...] = ()
     fallback_axis: str = 'Z'
     apply_calibration: bool = False
+    adaptive: AdaptiveSpec | None = None
 
     @property
     def needs_verdict(self) -> bool:
@@ -140,8 +158,50 @@ def _phase(ph: Any, i: int, t_prev: float, default_rate: float) -> Phase:
         raise ConfigError(f'{where}: fallback_axis must be X, Y or Z')
     slews = tuple(_slew(s, f'{where} slew {j + 1}', default_rate)
                   for j, s in enumerate(ph.get('slews') or []))
+    adaptive = None
+    if 'adaptive' in ph:
+        if slews:
+            raise ConfigError(f'{where}: an adaptive phase takes no slews')
+        adaptive = _adaptive(ph['adaptive'], f'{where} adaptive', end - start - delay,
+                             default_rate)
     return Phase(name=name, start_s=start, end_s=end, start_delay_s=delay, slews=slews,
-                 fallback_axis=fallback, apply_calibration=bool(ph.get('apply_calibration')))
+                 fallback_axis=fallback, apply_calibration=bool(ph.get('apply_calibration')),
+                 adaptive=adaptive)
+
+
+def _adaptive(a: Any, where: str, room_s: float, default_rate: float) -> AdaptiveSpec:
+    """The adaptive block of a phase; room_s: the phase's length after its start delay."""
+    if not isinstance(a, dict):
+        raise ConfigError(f'{where}: must be a mapping')
+    unknown = sorted(set(a) - ADAPTIVE_KEYS, key=str)
+    if unknown:
+        raise ConfigError(f'{where}: unknown key {unknown[0]!r}')
+    if 'angle_deg' not in a:
+        raise ConfigError(f'{where}: needs angle_deg')
+    turns = a.get('max_turns', 12)
+    if isinstance(turns, bool) or not isinstance(turns, int) or turns < 1:
+        raise ConfigError(f'{where}: max_turns must be a whole number of at least 1')
+    if not isinstance(a.get('diagonals', False), bool):
+        raise ConfigError(f'{where}: diagonals must be true or false')
+    try:
+        budget = float(a.get('budget_s', room_s))
+        angle = float(a['angle_deg'])
+        rate = float(a.get('rate_deg_s', default_rate))
+        dwell = float(a.get('dwell_s', 0.0))
+    except (TypeError, ValueError):
+        raise ConfigError(f'{where}: budget_s, angle_deg, rate_deg_s, dwell_s must be '
+                          'numbers') from None
+    if not (0.0 < angle <= 180.0):
+        raise ConfigError(f'{where}: angle_deg must be in (0, 180], has {angle:g}')
+    if not (rate > 0 and math.isfinite(rate)):
+        raise ConfigError(f'{where}: rate_deg_s must be positive and finite')
+    if not (dwell >= 0 and math.isfinite(dwell)):
+        raise ConfigError(f'{where}: dwell_s must be finite and not negative, has {dwell:g}')
+    if not (0.0 < budget <= room_s + 1e-9):
+        raise ConfigError(f'{where}: budget_s must be positive and at most the phase '
+                          f'length after its start delay ({room_s:g} s), has {budget:g}')
+    return AdaptiveSpec(max_turns=turns, budget_s=budget, angle_deg=angle, rate_deg_s=rate,
+                        dwell_s=dwell, diagonals=bool(a.get('diagonals', False)))
 
 
 def _slew(s: Any, where: str, default_rate: float) -> SlewSpec:
