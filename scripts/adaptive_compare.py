@@ -41,6 +41,7 @@ from aist_selfdiag.onboard.nominal import (  # noqa: E402
     planner_settings,
 )
 from aist_selfdiag.onboard.turn_planner import (  # noqa: E402
+    AdaptivePhase,
     TurnPlanner,
     candidate_turns,
     largest,
@@ -127,15 +128,14 @@ def compare(seed: int, params: dict, with_calibrate: bool, max_turns: int,
     ada.fly()
     planner = TurnPlanner(ada.thresholds, planner_settings(params))
     turns = candidate_turns(ANGLE_DEG * DEG, RATE_DEG_S * DEG, DWELL_S, diagonals)
-    names, cpu = [], []
-    for _ in range(max_turns):
-        d = planner.decide(ada.cal, turns, goal=goal)
-        cpu.append(d.cpu_s)
-        if d.turn is None:
-            break
-        names.append(d.turn.name)
-        sign = 1.0 if d.turn.angle_rad >= 0 else -1.0
-        ada.fly((d.turn.axis_body, sign * ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, DWELL_S))
+    phase = AdaptivePhase(planner, turns, max_turns, math.inf, HOLD_S, goal=goal)
+    t_s = HOLD_S + DELAY_S
+    while not phase.done:
+        d = phase.next(ada.cal, t_s)
+        if d.turn is not None:
+            t_s = ada.fly((d.turn.axis_body, ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, DWELL_S))
+    names = [d.turn.name for d in phase.decisions if d.turn is not None]
+    cpu = [d.cpu_s for d in phase.decisions]
     reached = ada.first_below(goal)
     return {'seed': seed, 'fixed_s': fixed_time, 'goal': goal,
             'adaptive_s': reached - HOLD_S, 'turns': names,

@@ -20,6 +20,7 @@ from aist_selfdiag.common.slew import SlewProfile
 from aist_selfdiag.onboard.calibration import LsqCalibrator
 from aist_selfdiag.onboard.turn_planner import (
     TIE_FRACTION,
+    AdaptivePhase,
     PlannerSettings,
     Thresholds,
     Turn,
@@ -184,3 +185,15 @@ def test_stop_rules(after_xy):
     assert (d.turn, d.reason) == (None, 'max_turns')
     d = planner.decide(cal, TURNS, remaining_s=duration)
     assert d.reason == 'chosen' and d.to_dict()['turn']['name'] == d.turn.name
+
+
+def test_adaptive_phase_counts_its_turns_and_its_budget(after_xy):
+    cal = after_xy[0]
+    planner = TurnPlanner(THRESHOLDS, SETTINGS)
+    duration = TURNS[0].duration_s(SETTINGS.accel_rad_s2)
+    phase = AdaptivePhase(planner, TURNS, max_turns=1, budget_s=1000.0, t_start_s=100.0)
+    assert phase.next(cal, 110.0).reason == 'chosen' and not phase.done
+    assert phase.next(cal, 110.0 + duration).reason == 'max_turns' and phase.done
+    phase = AdaptivePhase(planner, TURNS, max_turns=5, budget_s=2.0 * duration, t_start_s=0.0)
+    assert phase.next(cal, duration).reason == 'chosen'
+    assert phase.next(cal, duration + 0.5).reason == 'budget'

@@ -268,3 +268,35 @@ def _rate(prof: SlewProfile, t: np.ndarray) -> np.ndarray:
     """Rate magnitude (rad/s) of the slew at times t (s), from its angle profile."""
     h = 1e-3
     return (prof.angles(t + h) - prof.angles(t - h)) / (2.0 * h)
+
+
+class AdaptivePhase:
+    """One adaptive calibration phase: its candidates, turn count and time budget, and the
+    decisions made so far (the on-board side of the phase, without ROS).
+
+    next(cal, t_s) at each turn's end (and at the phase's start) gives the next Decision;
+    the phase is over once a decision has no turn.
+    """
+
+    def __init__(self, planner: TurnPlanner, turns: list[Turn], max_turns: int,
+                 budget_s: float, t_start_s: float, goal: float = 1.0) -> None:
+        self.planner = planner
+        self.turns = list(turns)
+        self.max_turns = int(max_turns)
+        self.budget_s = float(budget_s)
+        self.t_start_s = float(t_start_s)  # when the budget starts, s
+        self.goal = float(goal)
+        self.decisions: list[Decision] = []
+
+    @property
+    def done(self) -> bool:
+        return bool(self.decisions) and self.decisions[-1].turn is None
+
+    def next(self, cal: LsqCalibrator, t_s: float) -> Decision:
+        """The decision at simulated time t_s (s) from the calibrator's state then."""
+        flown = sum(1 for d in self.decisions if d.turn is not None)
+        d = self.planner.decide(cal, self.turns,
+                                remaining_s=self.budget_s - (t_s - self.t_start_s),
+                                turns_left=self.max_turns - flown, goal=self.goal)
+        self.decisions.append(d)
+        return d
