@@ -2,20 +2,22 @@
 """The adaptive calibration phase against the fixed turns, without ROS: how long each takes
 to bring the least-squares calibrator's largest sigma / threshold ratio down.
 
-Both start like quick: a hold (acquire, 200 s) then the calibration phase with a 10 s delay.
-The fixed phase flies quick's six turns (60 deg about X, Y, Z out and back at 1 deg/s,
-0.02 deg/s^2, 15 s dwells; with --with-calibrate also quick's three 60 deg turns about Z,
-10 s dwells). The adaptive phase flies turns of the same angle, rate and dwell, each chosen
-on board by onboard.turn_planner from the calibrator's state, until the largest ratio is at
-or below what the fixed phase ended with, or at most --max-turns turns. The data are the
-kinematic synthetic turns (plant.synthetic: datasheet FOG errors with asymmetric scale
-factors, star tracker with 40 ms latency and its rate noise law), so this is the
-kinematic case: the turns are flown exactly; the calibrator knows only the nominal
-parameters. For each seed it prints the fixed phase's time and final largest ratio, the
-adaptive phase's time to reach that ratio and its turns, and the decisions' CPU time;
---out writes the table as Markdown.
+--mode turns: both phases start like quick's turns phase (after a 200 s hold, with a 10 s
+delay); the fixed one flies quick's six turns (60 deg about X, Y, Z out and back at 1 deg/s,
+0.02 deg/s^2, 15 s dwells; turns+calibrate: also quick's three 60 deg turns about Z, 10 s
+dwells). --mode calibrate: both fly the six turns and the 50 s stabilisation, then the fixed
+phase flies quick's three calibration turns about Z (the worst channel). The adaptive phase
+flies turns of the same angle, rate and dwell, each chosen on board by onboard.turn_planner
+from the calibrator's state, until the largest ratio is at or below what the fixed phase
+ended with, or at most --max-turns turns. The data are the kinematic synthetic turns
+(plant.synthetic: datasheet FOG errors with asymmetric scale factors, star tracker with
+40 ms latency and its rate noise law): the turns are flown exactly (no dynamics); the
+calibrator and the planner know only the nominal parameters. For each seed it prints the
+fixed phase's time and final largest ratio, the adaptive phase's time to reach that ratio
+and its turns, and the decisions' CPU time; --out writes the table as Markdown.
 
-    .venv/bin/python scripts/adaptive_compare.py --seeds 10 --out docs/adaptive_turns.md
+    .venv/bin/python scripts/adaptive_compare.py --seeds 10 --mode calibrate \
+        --out docs/adaptive_turns.md
 """
 
 from __future__ import annotations
@@ -115,30 +117,48 @@ class Flight:
         return next((t for t, r in self.history if r <= level), math.inf)
 
 
-def compare(seed: int, params: dict, with_calibrate: bool, max_turns: int,
-            diagonals: bool) -> dict:
-    """One seed: the fixed phase, then the adaptive phase to the fixed phase's final ratio."""
+def compare(seed: int, params: dict, mode: str, max_turns: int, diagonals: bool) -> dict:
+    """One seed: the fixed phase, then the adaptive phase to the fixed phase's final ratio.
+
+    mode 'turns': both phases start after the hold, the fixed one flies quick's six turns
+    (with 'turns+calibrate' also its three about Z). mode 'calibrate': both first fly the
+    six turns and quick's 50 s stabilisation; then the fixed phase flies quick's three
+    calibration turns about Z (the worst channel), the adaptive one chooses turns of the same
+    angle, rate and dwell (10 s)."""
+    six = _fixed_plan(False)
+    dwell = DWELL_S
+    if mode == 'calibrate':
+        last = six[-1]
+        six[-1] = (*last[:4], last[4] + 50.0 + DELAY_S)  # stabilise, then the phase's delay
+        calibrate = _fixed_plan(True)[6:]
+        dwell = calibrate[0][4]
     fixed = Flight(seed, params)
-    fixed.fly()
-    for item in _fixed_plan(with_calibrate):
+    t_start = fixed.fly() - DELAY_S
+    prefix = six if mode == 'calibrate' else []
+    for item in prefix:
+        t_start = fixed.fly(item) - DELAY_S
+    plan = {'turns': six, 'turns+calibrate': _fixed_plan(True),
+            'calibrate': calibrate if mode == 'calibrate' else []}[mode]
+    for item in plan:
         t_end = fixed.fly(item)
-    fixed_time = t_end - HOLD_S
+    fixed_time = t_end - t_start
     goal = fixed.ratio()
     ada = Flight(seed, params)
-    ada.fly()
+    t_s = ada.fly()
+    for item in prefix:
+        t_s = ada.fly(item)
     planner = TurnPlanner(ada.thresholds, planner_settings(params))
-    turns = candidate_turns(ANGLE_DEG * DEG, RATE_DEG_S * DEG, DWELL_S, diagonals)
-    phase = AdaptivePhase(planner, turns, max_turns, math.inf, HOLD_S, goal=goal)
-    t_s = HOLD_S + DELAY_S
+    turns = candidate_turns(ANGLE_DEG * DEG, RATE_DEG_S * DEG, dwell, diagonals)
+    phase = AdaptivePhase(planner, turns, max_turns, math.inf, t_start, goal=goal)
     while not phase.done:
         d = phase.next(ada.cal, t_s)
         if d.turn is not None:
-            t_s = ada.fly((d.turn.axis_body, ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, DWELL_S))
+            t_s = ada.fly((d.turn.axis_body, ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, dwell))
     names = [d.turn.name for d in phase.decisions if d.turn is not None]
     cpu = [d.cpu_s for d in phase.decisions]
     reached = ada.first_below(goal)
     return {'seed': seed, 'fixed_s': fixed_time, 'goal': goal,
-            'adaptive_s': reached - HOLD_S, 'turns': names,
+            'adaptive_s': reached - t_start, 'turns': names,
             'cpu_max_s': max(cpu), 'cpu_mean_s': float(np.mean(cpu)),
             'final_ratio': ada.ratio(),
             'limit': largest(sigma_ratios(fixed.cal.estimate(), fixed.thresholds))[0]}
@@ -158,11 +178,15 @@ def markdown(rows: list[dict], command: str, args: argparse.Namespace) -> str:
         'law); the on-board least-squares calibrator and turn planner know only the nominal '
         'parameters. Thresholds: params.yaml calibration.adaptive.*. Both phases start after '
         f'a {HOLD_S:g} s hold with a {DELAY_S:g} s delay; turns {ANGLE_DEG:g} deg at '
-        f'{RATE_DEG_S:g} deg/s, {ACCEL_DEG_S2:g} deg/s^2, {DWELL_S:g} s dwells. Fixed: '
-        + ("quick's six turns and its three calibration turns about Z"
-           if args.with_calibrate else "quick's six turns (X, Y, Z out and back)")
-        + '. Adaptive: time from the phase start until its largest sigma / threshold ratio '
-        'is at or below the fixed phase\'s final one (read every second).',
+        f'{RATE_DEG_S:g} deg/s, {ACCEL_DEG_S2:g} deg/s^2. Fixed: ' + {
+            'turns': "quick's six turns (X, Y, Z out and back, 15 s dwells)",
+            'turns+calibrate': "quick's six turns and its three calibration turns about Z",
+            'calibrate': "after quick's six turns and its 50 s stabilisation (flown by both), "
+                         "quick's three calibration turns about Z (the worst channel, 10 s "
+                         "dwells)"}[args.mode]
+        + '. Adaptive: turns of the same angle, rate and dwell; its time is from the phase '
+        'start (with its 10 s delay) until its largest sigma / threshold ratio is at or below '
+        'the fixed phase\'s final one (read every second).',
         '',
         '| seed | fixed phase s | fixed final largest ratio (parameter) | adaptive s to reach it '
         '| adaptive / fixed | adaptive turns | decision CPU s (max) |',
@@ -181,8 +205,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seeds', type=int, default=10)
     ap.add_argument('--first-seed', type=int, default=0)
-    ap.add_argument('--with-calibrate', action='store_true',
-                    help="the fixed phase also flies quick's three calibration turns")
+    ap.add_argument('--mode', choices=('turns', 'turns+calibrate', 'calibrate'),
+                    default='turns',
+                    help="turns: against quick's six turns; turns+calibrate: against them "
+                         "and its three calibration turns; calibrate: after the six turns, "
+                         "against quick's three calibration turns about Z")
     ap.add_argument('--diagonals', action='store_true',
                     help='the adaptive phase may also turn about the (+-1, +-1, +-1) axes')
     ap.add_argument('--max-turns', type=int, default=12)
@@ -192,7 +219,7 @@ def main() -> int:
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         t0 = time.perf_counter()
-        r = compare(seed, params, args.with_calibrate, args.max_turns, args.diagonals)
+        r = compare(seed, params, args.mode, args.max_turns, args.diagonals)
         rows.append(r)
         print(f"seed {seed}: fixed {r['fixed_s']:.0f} s to {r['goal']:.3f} ({r['limit']}); "
               f"adaptive {r['adaptive_s']:.0f} s ({r['adaptive_s'] / r['fixed_s']:.0%}), "

@@ -105,8 +105,8 @@
     # defaults are what quick's six fixed turns reach (synthetic: sigma 6-11 ppm, 0.02
     # deg/h, 1.2-2.1 arcsec, 0.15 ms, 7-11 ppm).
     calibration.adaptive.threshold_scale_factor_ppm: 20.0   # 1-sigma goal, ppm
-    calibration.adaptive.threshold_bias_deg_h: 0.05          # 1-sigma goal, deg/h (the
-                                              # wander's 0.02 deg/h is a floor)
+    calibration.adaptive.threshold_bias_deg_h: 0.1           # 1-sigma goal, deg/h (the
+                                              # wander's 0.02 deg/h is a floor no turn moves)
     calibration.adaptive.threshold_misalignment_arcsec: 5.0  # 1-sigma goal, arcsec
     calibration.adaptive.threshold_time_offset_ms: 1.0       # 1-sigma goal, ms; 0: none
     calibration.adaptive.threshold_asymmetric_ppm: 20.0      # 1-sigma goal, ppm; 0: none

@@ -24,6 +24,11 @@ from the star tracker, and /diagnostics is published at once with the fault's ki
 onset and detection time. A star-tracker dropout is reported as the status
 'star_tracker' (ERROR while no valid attitude arrives); the estimators skip invalid
 samples anyway.
+
+Adaptive calibration phases (calibrator.adaptive_phases, written by the orchestrator from
+the scenario): at the command "plan_turn" for time t, once every sample up to t is
+handled, the turn planner (onboard.turn_planner) chooses the next turn from the
+least-squares calibrator's state and publishes it on /calibration/turn stamped t.
 """
 
 from __future__ import annotations
@@ -61,12 +66,15 @@ from aist_selfdiag.onboard.faults import (
 )
 from aist_selfdiag.onboard.noise_levels import GyroNoiseMeter
 from aist_selfdiag.onboard.nominal import (
+    adaptive_thresholds,
     diagnosis_thresholds,
     fault_thresholds,
     lsq_options,
     nominal_fog,
     nominal_star_tracker,
+    planner_settings,
 )
+from aist_selfdiag.onboard.turn_planner import AdaptivePhase, TurnPlanner, candidate_turns
 from aist_selfdiag.runtime import graph, wire
 from aist_selfdiag.runtime.config import Timing, num
 from aist_selfdiag.runtime.sim_node import SimNode, run_node
@@ -159,6 +167,9 @@ class CalibratorNode(SimNode):
         self._star_since_gyro = False
         self.pub_result = self.publisher('/calibration/result')
         self.pub_diag = self.publisher('/diagnostics')
+        self.planner = TurnPlanner(adaptive_thresholds(p), planner_settings(p))
+        self.adaptive = adaptive_phases(p, self.planner)
+        self.pub_turn = self.publisher('/calibration/turn')
         self.send_status('ready', 0, 0)
         if self.use_markers:
             self.subscribe('/maneuver/phase', ManeuverPhase, self.on_phase)
@@ -308,7 +319,7 @@ class CalibratorNode(SimNode):
 
     def on_command(self, cmd: SimCommand) -> None:
         self.work()
-        if cmd.command in ('apply_calibration', 'sync', 'finish'):
+        if cmd.command in ('apply_calibration', 'sync', 'finish', 'plan_turn'):
             t = int(round(cmd.t_end * 1e9))
             self.checkpoints.append((t, cmd.seq, cmd.command))
             self.checkpoints.sort()
@@ -627,6 +638,9 @@ class CalibratorNode(SimNode):
                 self.monitor.reset()
                 self.publish_diagnostics(t)
                 self.send_status('applied', seq, t)
+            elif command == 'plan_turn':
+                self.publish_turn(t)
+                self.send_status('synced', seq, t)
             else:
                 self.monitor.finish()
                 self.publish_results(t)
@@ -663,6 +677,31 @@ class CalibratorNode(SimNode):
         self._set_output_covariance()
 
     # --- outputs ------------------------------------------------------------------------
+    def publish_turn(self, t: int) -> None:
+        """The next turn of the adaptive phase holding t, on /calibration/turn stamped t."""
+        name, phase = next(((n, ph) for t0, t1, n, ph in self.adaptive if t0 <= t <= t1),
+                           ('', None))
+        if phase is None:
+            self.get_logger().error(f'plan_turn at {_time(t)} s: no adaptive phase then')
+            return
+        d = phase.next(self.lsq, t * 1e-9)
+        turn = d.turn
+        self.pub_turn(wire.make(
+            'aist_selfdiag_msgs/msg/TurnDecision',
+            header=wire.Header(stamp=wire.stamp(t), frame_id='body'), phase=name,
+            turn_index=sum(1 for x in phase.decisions[:-1] if x.turn is not None),
+            reason=d.reason, turn='' if turn is None else turn.name,
+            axis_body=wire.vector3(turn.axis_body if turn else (0.0, 0.0, 0.0)),
+            angle_rad=turn.angle_rad if turn else 0.0,
+            rate_rad_s=turn.rate_rad_s if turn else 0.0,
+            dwell_s=turn.dwell_s if turn else 0.0,
+            duration_s=turn.duration_s(self.planner.settings.accel_rad_s2) if turn else 0.0,
+            largest_name=d.largest_now[0], largest_ratio=float(d.largest_now[1]),
+            candidates=list(d.predicted),
+            predicted_name=[v[0] for v in d.predicted.values()],
+            predicted_ratio=np.array([v[1] for v in d.predicted.values()], dtype=float),
+            cpu_s=float(d.cpu_s)))
+
     def publish_results(self, t: int) -> None:
         for est, applied in ((self.paper.estimate(), False),
                              (self.lsq.estimate(), self.is_applied)):
@@ -822,6 +861,22 @@ def result_message(est: CalibrationEstimate, t: int, source: str, applied: bool)
         sigma_asymmetric_scale_factor=np.asarray(est.sigma_asymmetric_scale_factor, float),
         bias_now_rad_s=np.asarray(est.bias_now_rad_s, float),
         sigma_bias_now_rad_s=np.asarray(est.sigma_bias_now_rad_s, float))
+
+def adaptive_phases(p: dict, planner: TurnPlanner) -> list[tuple[int, int, str, AdaptivePhase]]:
+    """The run's adaptive phases, (budget start ns, budget end ns, name, phase) each:
+    calibrator.adaptive_phases holds seven numbers per phase (budget start s, budget s, max
+    turns, angle deg, rate deg/s, dwell s, diagonals 0/1), calibrator.adaptive_phase_names
+    the names."""
+    flat = [float(v) for v in p.get('calibrator.adaptive_phases', []) or []]
+    names = list(p.get('calibrator.adaptive_phase_names', []) or [])
+    out = []
+    for k in range(len(flat) // 7):
+        t0, budget, turns, angle, rate, dwell, diag = flat[7 * k:7 * k + 7]
+        cands = candidate_turns(angle * DEG, rate * DEG, dwell, bool(diag))
+        out.append((int(round(t0 * 1e9)), int(round((t0 + budget) * 1e9)),
+                    names[k] if k < len(names) else f'adaptive{k + 1}',
+                    AdaptivePhase(planner, cands, int(turns), budget, t0)))
+    return out
 
 
 def main() -> None:

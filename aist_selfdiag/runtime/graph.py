@@ -35,6 +35,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic('/maneuver/plan', MSGS + 'ManeuverPlan', 'orchestrator'),
     Topic('/fog/imu_calibrated', 'sensor_msgs/msg/Imu', 'calibrator'),
     Topic('/calibration/result', MSGS + 'CalibrationResult', 'calibrator'),
+    Topic('/calibration/turn', MSGS + 'TurnDecision', 'calibrator'),
     Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'calibrator'),
     Topic('/noise/estimate', MSGS + 'NoiseEstimate', 'noise_estimator'),
     Topic('/fog/rate_filtered', 'sensor_msgs/msg/Imu', 'noise_estimator'),
@@ -50,7 +51,7 @@ SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
     'calibrator': ('/fog/imu', '/star_tracker/attitude', '/maneuver/phase'),
     'noise_estimator': ('/fog/imu_calibrated', '/rw/torque_cmd', '/rw/momentum',
                         '/calibration/result', '/maneuver/plan'),
-    'orchestrator': ('/diagnostics', '/calibration/result'),
+    'orchestrator': ('/diagnostics', '/calibration/result', '/calibration/turn'),
 }
 
 LIVE_NODES: tuple[str, ...] = ('recorder', 'dynamics', 'fog', 'star_tracker',

@@ -156,6 +156,7 @@ class GraphSession:
         self.status: dict[str, Any] = {}
         self.acks: dict[tuple[str, int], Any] = {}
         self.diagnostics: dict[int, Any] = {}
+        self.turns: dict[int, Any] = {}  # /calibration/turn by stamp, ns
         self.results: list[Any] = []
         self.progress_time = 0.0
         self.progress_node = 'dynamics'
@@ -217,6 +218,7 @@ class GraphSession:
             NodeReport,
             SimCommand,
             SimStatus,
+            TurnDecision,
         )
 
         self.node = Node('orchestrator')
@@ -232,8 +234,13 @@ class GraphSession:
                                       graph.DATA_QOS)
         self.node.create_subscription(CalibrationResult, '/calibration/result',
                                       self.results.append, graph.DATA_QOS)
+        self.node.create_subscription(TurnDecision, '/calibration/turn', self._on_turn,
+                                      graph.DATA_QOS)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
+
+    def _on_turn(self, msg) -> None:
+        self.turns[from_msg(msg.header.stamp)] = msg
 
     def _on_diagnostics(self, msg) -> None:
         self.diagnostics[from_msg(msg.header.stamp)] = msg
@@ -422,11 +429,6 @@ class LiveRun:
         self.scenario: Scenario = load_scenario(
             args.scenario, num(self.params, 'controller.default_rate_deg_s'))
         nominal_fog(self.params)  # validates the FOG block before anything starts
-        adaptive = [p.name for p in self.scenario.phases if p.adaptive is not None]
-        if adaptive:  # the live graph does not sequence chosen turns yet
-            raise ConfigError(f'scenario phase {adaptive[0]!r}: adaptive phases are not yet '
-                              'flown by the live graph (scripts/adaptive_compare.py flies '
-                              'them without ROS)')
         self.profile = (getattr(args, 'knowledge', None) or self.scenario.knowledge
                         or str(self.params['knowledge.profile']))
         self.truth = draw_truth(self.params, self.profile)
@@ -453,6 +455,7 @@ class LiveRun:
 
         s = self.session
         extra: dict[str, Any] = {'recorder.bag_path': str(self.bag.resolve())}
+        extra.update(adaptive_params(self.scenario))
         truth = dict(self.truth)
         if self.scenario.faults:
             truth[PARAM] = to_param(self.scenario.faults)
@@ -502,39 +505,106 @@ class LiveRun:
             slews.append(wire.make('aist_selfdiag_msgs/msg/Slew', kind=sl.kind,
                                    axis=wire.vector3(ax), angle_rad=sl.angle_deg * DEG,
                                    rate_rad_s=sl.rate_deg_s * DEG, dwell_s=sl.dwell_s))
-        plan = wire.make(
-            'aist_selfdiag_msgs/msg/ManeuverPlan',
-            header=wire.Header(stamp=wire.stamp(int(round(ph.start_s * 1e9))),
-                               frame_id='body'),
-            phase=ph.name, phase_index=index, t_start=ph.start_s, t_end=ph.end_s,
-            start_delay_s=ph.start_delay_s, slews=slews,
-            apply_calibration=bool(ph.apply_calibration))
-        self.session.plan_pub.publish(wire.to_bytes(plan))
-        self.plans_sent += 1
+        self.publish_plan(ph.name, index, ph.start_s, ph.end_s, ph.start_delay_s, slews,
+                          bool(ph.apply_calibration))
         self.phase_log.append({'name': ph.name, 'start_s': ph.start_s, 'end_s': ph.end_s,
                                'slew_axes_body': axes_used})
 
-    def run_phases(self, progress: Progress) -> None:
+    def publish_plan(self, name: str, index: int, t_start: float, t_end: float,
+                     delay_s: float, slews: list, apply: bool = False) -> None:
+        from aist_selfdiag.runtime import wire
+
+        plan = wire.make(
+            'aist_selfdiag_msgs/msg/ManeuverPlan',
+            header=wire.Header(stamp=wire.stamp(int(round(t_start * 1e9))), frame_id='body'),
+            phase=name, phase_index=index, t_start=t_start, t_end=t_end,
+            start_delay_s=delay_s, slews=slews, apply_calibration=apply)
+        self.session.plan_pub.publish(wire.to_bytes(plan))
+        self.plans_sent += 1
+
+    def run_until(self, t_end: float, phase: str, progress: Progress) -> None:
+        """Let the simulation run to t_end (s) and wait until the dynamics has reached it."""
         s = self.session
         deadline_s = num(self.params, 'sim.lockstep_deadline_s')
+        seq = s.command('run_until', t_end)
+        s.last_progress_wall = time.monotonic()
+        while True:
+            st = s.status.get('dynamics')
+            if st is not None and st.seq == seq and st.state == 'reached':
+                break
+            s.spin(0.1)
+            progress.update(s.progress_time, phase)
+            if time.monotonic() - s.last_progress_wall > deadline_s:
+                raise RunFailed(f'no progress for {deadline_s:g} s at sim time '
+                                f'{s.progress_time:.1f} s (phase {phase})')
+        progress.update(t_end, phase)
+
+    def run_adaptive(self, index: int, progress: Progress) -> None:
+        """An adaptive phase: the start delay's hold, then at each turn's end the calibrator
+        is asked for the next turn (it decides on board) and the turn is flown as a plan of
+        its own, until it says the phase is over; then a hold to the phase's end. Each plan
+        of the phase has its own index, ADAPTIVE_INDEX x (phase index + 1) + k."""
+        from aist_selfdiag.runtime import wire
+
+        s = self.session
+        ph = self.scenario.phases[index]
+        log = {'name': ph.name, 'start_s': ph.start_s, 'end_s': ph.end_s,
+               'slew_axes_body': [], 'adaptive': []}
+        self.phase_log.append(log)
+        base = ADAPTIVE_INDEX * (index + 1)
+        k = 0
+        t = ph.start_s + ph.start_delay_s
+        if ph.start_delay_s > 0.0:
+            self.publish_plan(ph.name, base, ph.start_s, t, 0.0, [])
+            k += 1
+            self.run_until(t, ph.name, progress)
+        while 'calibrator' in s.nodes:
+            msg = self.ask_turn(t)
+            log['adaptive'].append(turn_record(msg))
+            if not msg.turn:
+                break
+            a = msg.axis_body
+            log['slew_axes_body'].append([a.x, a.y, a.z])
+            slew = wire.make('aist_selfdiag_msgs/msg/Slew', kind='axis', axis=a,
+                             angle_rad=msg.angle_rad, rate_rad_s=msg.rate_rad_s,
+                             dwell_s=msg.dwell_s)
+            # the turn's end on the control grid (the plans change at control instants)
+            ctrl_s = self.timing.control_ns * 1e-9
+            t_end = min(math.ceil((t + msg.duration_s) / ctrl_s - 1e-9) * ctrl_s, ph.end_s)
+            self.publish_plan(ph.name, base + k, t, t_end, 0.0, [slew])
+            k += 1
+            self.run_until(t_end, ph.name, progress)
+            t = t_end
+        if t < ph.end_s:
+            self.publish_plan(ph.name, base + k, t, ph.end_s, 0.0, [])
+            self.run_until(ph.end_s, ph.name, progress)
+
+    def ask_turn(self, t: float):
+        """The calibrator's next turn for simulated time t (its /calibration/turn)."""
+        s = self.session
+        s.sync('plan_turn', t, ('calibrator',))
+        t_ns = int(round(t * 1e9))
+        deadline = time.monotonic() + 5.0
+        while t_ns not in s.turns:
+            if time.monotonic() > deadline:
+                raise RunFailed(f'the calibrator chose no turn at sim time {t:g} s')
+            s.spin(0.05)
+        return s.turns[t_ns]
+
+    def run_phases(self, progress: Progress) -> None:
+        s = self.session
         for i, ph in enumerate(self.scenario.phases):
+            if ph.adaptive is not None:
+                if ph.apply_calibration:
+                    s.sync('apply_calibration', ph.start_s, ('calibrator',))
+                self.run_adaptive(i, progress)
+                continue
             if ph.needs_verdict:
                 self.worst_channel = self.decide_worst_channel(ph.start_s)
             if ph.apply_calibration:
                 s.sync('apply_calibration', ph.start_s, ('calibrator',))
             self.send_plan(i)
-            seq = s.command('run_until', ph.end_s)
-            s.last_progress_wall = time.monotonic()
-            while True:
-                st = s.status.get('dynamics')
-                if st is not None and st.seq == seq and st.state == 'reached':
-                    break
-                s.spin(0.1)
-                progress.update(s.progress_time, ph.name)
-                if time.monotonic() - s.last_progress_wall > deadline_s:
-                    raise RunFailed(f'no progress for {deadline_s:g} s at sim time '
-                                    f'{s.progress_time:.1f} s (phase {ph.name})')
-            progress.update(ph.end_s, ph.name)
+            self.run_until(ph.end_s, ph.name, progress)
 
     def decide_worst_channel(self, t: float) -> int | None:
         """The channel the self-diagnosis reports worst at simulated time t."""
@@ -701,6 +771,41 @@ class ReplayRun:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         if why:
             raise RunFailed(doc['message'])
+
+
+ADAPTIVE_INDEX = 1000  # plans of adaptive phase i: indices 1000 (i + 1) + k
+
+
+def adaptive_params(scenario: Scenario) -> dict[str, Any]:
+    """The calibrator's view of the scenario's adaptive phases (nodes.calibrator
+    adaptive_phases); nothing when it has none."""
+    flat: list[float] = []
+    names: list[str] = []
+    for ph in scenario.phases:
+        a = ph.adaptive
+        if a is None:
+            continue
+        flat += [ph.start_s + ph.start_delay_s, a.budget_s, float(a.max_turns), a.angle_deg,
+                 a.rate_deg_s, a.dwell_s, 1.0 if a.diagonals else 0.0]
+        names.append(ph.name)
+    if not flat:
+        return {}
+    return {'calibrator.adaptive_phases': flat, 'calibrator.adaptive_phase_names': names}
+
+
+def turn_record(msg) -> dict[str, Any]:
+    """One /calibration/turn decision as report.json keeps it."""
+    a = msg.axis_body
+    return {
+        't_s': from_msg(msg.header.stamp) * 1e-9, 'reason': msg.reason,
+        'turn': msg.turn or None, 'axis_body': [a.x, a.y, a.z] if msg.turn else None,
+        'angle_rad': msg.angle_rad, 'rate_rad_s': msg.rate_rad_s, 'dwell_s': msg.dwell_s,
+        'duration_s': msg.duration_s,
+        'largest_now': {'name': msg.largest_name, 'ratio': msg.largest_ratio},
+        'predicted': {c: {'name': n, 'ratio': float(r)} for c, n, r in
+                      zip(msg.candidates, msg.predicted_name, msg.predicted_ratio)},
+        'cpu_s': msg.cpu_s,
+    }
 
 
 def nothing_estimated(doc: dict[str, Any]) -> str:
