@@ -197,3 +197,23 @@ def test_adaptive_phase_counts_its_turns_and_its_budget(after_xy):
     phase = AdaptivePhase(planner, TURNS, max_turns=5, budget_s=2.0 * duration, t_start_s=0.0)
     assert phase.next(cal, duration).reason == 'chosen'
     assert phase.next(cal, duration + 0.5).reason == 'budget'
+
+
+def test_the_scenario_reaches_the_calibrator_as_parameters():
+    """The orchestrator's parameters for quick_adaptive's phase make the calibrator's phase
+    with the same candidates, turn count and budget (the live graph's path, without ROS)."""
+    from aist_selfdiag.nodes.calibrator import adaptive_phases
+    from aist_selfdiag.runtime.orchestrator import adaptive_params
+    from aist_selfdiag.runtime.scenario import load_scenario
+
+    sc = load_scenario('quick_adaptive')
+    ph = next(p for p in sc.phases if p.adaptive is not None)
+    planner = TurnPlanner(THRESHOLDS, SETTINGS)
+    (t0, t1, name, phase), = adaptive_phases(adaptive_params(sc), planner)
+    assert name == ph.name and phase.max_turns == ph.adaptive.max_turns
+    assert t0 == round((ph.start_s + ph.start_delay_s) * 1e9)
+    assert t1 - t0 == round(ph.adaptive.budget_s * 1e9)
+    want = candidate_turns(ph.adaptive.angle_deg * DEG, ph.adaptive.rate_deg_s * DEG,
+                           ph.adaptive.dwell_s, ph.adaptive.diagonals)
+    assert phase.turns == want
+    assert adaptive_params(load_scenario('quick')) == {}
