@@ -164,6 +164,34 @@ def compare(seed: int, params: dict, mode: str, max_turns: int, diagonals: bool)
             'limit': largest(sigma_ratios(fixed.cal.estimate(), fixed.thresholds))[0]}
 
 
+def bound(params: dict, depth: int, width: int, diagonals: bool) -> list[tuple[float, tuple]]:
+    """The smallest largest ratio after 1..depth turns from the hold (turns mode's start), by a
+    beam search of width over the planner's predictions (noise-free data, so one seed is all
+    seeds): (largest ratio, turns) of the best sequence of each length. An off-line bound on
+    what any order of such turns can reach, not an on-board method (width x candidates
+    predictions per turn)."""
+    import copy
+
+    flight = Flight(0, params)
+    flight.fly()
+    planner = TurnPlanner(flight.thresholds, planner_settings(params))
+    turns = candidate_turns(ANGLE_DEG * DEG, RATE_DEG_S * DEG, DWELL_S, diagonals)
+    beam = [((), flight.cal)]
+    best = []
+    for _ in range(depth):
+        grown = []
+        for seq, cal in beam:
+            for t in turns:
+                c = copy.deepcopy(cal)
+                planner.fly(c, t)
+                r = sorted(sigma_ratios(c.estimate(), flight.thresholds).values(), reverse=True)
+                grown.append((r, seq + (t.name,), c))
+        grown.sort(key=lambda g: g[0])
+        beam = [(seq, c) for _, seq, c in grown[:width]]
+        best.append((grown[0][0][0], grown[0][1]))
+    return best
+
+
 def markdown(rows: list[dict], command: str, args: argparse.Namespace) -> str:
     frac = [r['adaptive_s'] / r['fixed_s'] for r in rows]
     lines = [
@@ -214,8 +242,17 @@ def main() -> int:
                     help='the adaptive phase may also turn about the (+-1, +-1, +-1) axes')
     ap.add_argument('--max-turns', type=int, default=12)
     ap.add_argument('--out', type=Path, default=None, help='write the table (Markdown)')
+    ap.add_argument('--bound', type=int, default=0, metavar='N',
+                    help='instead: the smallest largest ratio any sequence of 1..N turns '
+                         'reaches (beam search of --width over predictions)')
+    ap.add_argument('--width', type=int, default=8)
     args = ap.parse_args()
     params = load_params(None)
+    if args.bound:
+        for n, (ratio, seq) in enumerate(bound(params, args.bound, args.width,
+                                               args.diagonals), start=1):
+            print(f'{n} turns: largest ratio {ratio:.3f} after {" ".join(seq)}', flush=True)
+        return 0
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         t0 = time.perf_counter()
