@@ -24,6 +24,7 @@ from aist_selfdiag.plant.star_tracker import StarTrackerParams
 from aist_selfdiag.plant.synthetic import (
     build_profiles,
     feed,
+    feed_blocks,
     interleave,
     out_and_back_plan,
     synthetic_run,
@@ -154,21 +155,6 @@ def test_lsq_sigma_is_honest():
         assert 0.8 <= r <= 1.2, (name, r)
 
 
-def _feed_blocks(run: dict, cal) -> None:
-    """The run's gyro samples in blocks between star-tracker samples (add_gyros)."""
-    tg, y, dt = run["t_gyro_ns"], run["readings"], run["dt_s"]
-    j = 0
-    for t_st, q, ok in zip(run["t_st_ns"], run["q_st"], run["st_valid"]):
-        k = int(np.searchsorted(tg, t_st, side="right"))
-        if k > j:
-            cal.add_gyros(tg[j:k], y[j:k], dt)
-            j = k
-        if ok:
-            cal.add_star_tracker(int(t_st), q)
-    if j < len(tg):
-        cal.add_gyros(tg[j:], y[j:], dt)
-
-
 # A wander that dominates: 0.1 deg/h Gauss-Markov over 100 s against a quiet gyro.
 WANDER_FOG = dataclasses.replace(FOG, arw_rad_rt_s=FOG.arw_rad_rt_s / 30,
                                  bias_instability_rad_s=np.full(3, 0.1 * DEG_H),
@@ -186,7 +172,7 @@ def test_constant_bias_sigma_reaches_the_wanders_limit():
     sigma of the constant comes within 10 % above that limit, and never below it."""
     run = synthetic_run(0, WANDER_FOG, WANDER_ST, 5.0, 2.0, WANDER_PLAN, 60.0)
     cal = make_lsq(WANDER_FOG, WANDER_ST)
-    _feed_blocks(run, cal)
+    feed_blocks(run, cal)
     T = (run["t_gyro_ns"][-1] - run["t_gyro_ns"][0]) * 1e-9
     sig, tau = 0.1 * DEG_H, 100.0
     limit = sig * math.sqrt(2.0 * tau / (T + 2.0 * tau))
@@ -202,7 +188,7 @@ def test_constant_bias_sigma_is_honest_under_a_dominant_wander():
     for seed in range(60):
         run = synthetic_run(500 + seed, WANDER_FOG, WANDER_ST, 5.0, 2.0, WANDER_PLAN, 60.0)
         cal = make_lsq(WANDER_FOG, WANDER_ST)
-        _feed_blocks(run, cal)
+        feed_blocks(run, cal)
         est = cal.estimate()
         errs.append(est.bias_rad_s - run["truth"]["bias_rad_s"])
         sigs.append(est.sigma_bias_rad_s)

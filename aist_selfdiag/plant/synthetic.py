@@ -284,6 +284,22 @@ def interleave(run: dict) -> Iterator[tuple]:
             yield "st", int(ts[j - ng]), q_st[j - ng]
 
 
+def feed_blocks(run: dict, consumer) -> None:
+    """Passes the run's gyro samples in blocks between star-tracker samples (add_gyros),
+    each valid star-tracker sample after the gyro samples up to its stamp."""
+    tg, y, dt = run["t_gyro_ns"], run["readings"], run["dt_s"]
+    j = 0
+    for t_st, q, ok in zip(run["t_st_ns"], run["q_st"], run["st_valid"]):
+        k = int(np.searchsorted(tg, t_st, side="right"))
+        if k > j:
+            consumer.add_gyros(tg[j:k], y[j:k], dt)
+            j = k
+        if ok:
+            consumer.add_star_tracker(int(t_st), q)
+    if j < len(tg):
+        consumer.add_gyros(tg[j:], y[j:], dt)
+
+
 def feed(run: dict, *consumers) -> None:
     """Passes the run's samples in time order to each consumer (add_gyro, add_star_tracker)."""
     for item in interleave(run):

@@ -133,6 +133,7 @@ class LsqCalibrator:
         if not math.isfinite(self._tau_b):
             self._sig_bi = np.zeros(3)
         self._gm = np.zeros(3)  # the wander's estimate, rad/s
+        self._gm_var = self._sig_bi**2  # its stationary variance, (rad/s)^2
         self._r_st = star_tracker_covariance(st_sigma_cross_rad, st_sigma_about_rad,
                                              st_boresight_body)
         unknown = set(prior_sigma or {}) - set(DEFAULT_PRIOR_SIGMA)
@@ -360,12 +361,12 @@ class LsqCalibrator:
         phi[:3, _XA] = a @ np.einsum('rci,ci->ri', acc[:, :, 4:], self._neg_gi)
         phi[:3, _XG] = phi[:3, 6:9]  # the wander enters as the constant bias does
         decay = math.exp(-span / self._tau_b)
-        phi[_XG, _XG] = np.eye(3) * decay
+        phi[19, 19] = phi[20, 20] = phi[21, 21] = decay  # the wander's block (diagonal)
         mbar = a @ acc[:, :, 0]  # span x the mean transition of the gyro noise
         P = self._P
         P[:] = phi @ P @ phi.T
         P[:3, :3] += mbar @ self._noise @ mbar.T / span
-        self._p_diag[_XG] += self._sig_bi**2 * (1.0 - decay * decay)
+        self._p_diag[_XG] += self._gm_var * (1.0 - decay * decay)
         self._gm *= decay
         self._q0 = qmul(self._q0, self._dq)
         self._dq = [0.0, 0.0, 0.0, 1.0]
