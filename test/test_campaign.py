@@ -266,6 +266,10 @@ def test_rerun_repeats_a_run_exactly(campaigns):
     report = json.loads((new_dir / 'report.json').read_text())
     assert estimates(report['calibration']) == old['calibration']
     assert bag_messages(new_dir / 'bag') == bag_messages(Path(old['out']) / 'bag')
+    # campaign runs skip the per-run figures (--no-figures); the run looked at again has them
+    assert not (Path(old['out']) / 'figures').exists()
+    assert (Path(old['out']) / 'report.md').is_file()
+    assert sorted((new_dir / 'figures').glob('*.png'))
 
 
 def test_sigint_keeps_finished_runs_and_resume_does_only_the_missing(campaigns):

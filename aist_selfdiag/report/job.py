@@ -59,12 +59,13 @@ def build_outputs(out: Path) -> None:
                           verdicts=ctx['verdicts'])
     report['processes'] = {**ctx['processes'], 'report': own_usage(cpu0)}
     (out / 'report.json').write_text(json.dumps(public(report), indent=2))
-    figures = make_figures(report, out / 'figures')
+    drawn = bool(ctx.get('figures', True))
+    figures = make_figures(report, out / 'figures') if drawn else []
     (out / 'report.md').write_text(markdown(report, figures, out))
     report['processes']['report'] = own_usage(cpu0)
     (out / 'report.json').write_text(json.dumps(public(report), indent=2))
     try:
-        print_table(report, out)
+        print_table(report, out, drawn)
     except BrokenPipeError:  # the reader of the table has gone (| head): the files stand
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 

@@ -442,12 +442,12 @@ def _pm(e, s, k) -> str:
     return f'{e * k:10.2f} ±{s * k:5.2f}'.rjust(17)
 
 
-def print_table(report: dict[str, Any], out: Path) -> None:
+def print_table(report: dict[str, Any], out: Path, figures: bool = True) -> None:
     """Print the table, where everything went."""
     total = sum(report['messages'].values())
     print(table(report))
     print(f"\nmessages recorded: {total} on {len(report['messages'])} topics"
-          f'\noutput: {out}/ (bag/, report.json, report.md, figures/)')
+          f"\noutput: {out}/ (bag/, report.json, report.md{', figures/' if figures else ''})")
 
 
 def markdown(report: dict[str, Any], figures: list[Path], out: Path) -> str:

@@ -96,13 +96,15 @@ def replay_once(bag: Path, out: Path, extra: tuple[str, ...] = (),
 
 def campaign_throughput(scenario: str, runs: int, first_seed: int, jobs: int | None,
                         tmp: Path) -> dict[str, Any]:
-    """The same seeds back to back (run_all.py --single-process, one after the other) and
+    """The same seeds back to back (run_all.py --single-process --no-figures, as a campaign
+    runs them, one after the other) and
     as one campaign (scripts/monte_carlo.py on its local cluster, start-up and products
     included): simulated seconds per wall second of each, and their ratio."""
     seeds = range(first_seed, first_seed + runs)
     t0 = time.monotonic()
     sim = sum(run_once(scenario, s, tmp / f'back_to_back{s}',
-                       ('--single-process', '--knowledge', 'realistic'))['sim_s'] for s in seeds)
+                       ('--single-process', '--knowledge', 'realistic', '--no-figures'))['sim_s']
+              for s in seeds)
     wall_b2b = time.monotonic() - t0
     cmd = [sys.executable, str(ROOT / 'scripts' / 'monte_carlo.py'), '--scenario', scenario,
            '--seeds', str(runs), '--first-seed', str(first_seed), '--out', str(tmp / 'campaign'),

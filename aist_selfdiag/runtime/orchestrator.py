@@ -107,6 +107,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help='peers, tls or a Fast DDS XML file: transports and discovery for '
                          'a graph across hosts (default: this host only)')
     ap.add_argument('--no-progress', action='store_true', help='no progress display')
+    ap.add_argument('--no-figures', action='store_true',
+                    help='write report.json, report.md and the table but no figures '
+                         '(campaign runs: their campaign draws its own)')
     return ap.parse_args(argv)
 
 
@@ -449,6 +452,7 @@ class LiveRun:
         self.verdicts: list[dict[str, Any]] = []
         self.phase_log: list[dict[str, Any]] = []
         self.show_progress = not args.no_progress
+        self.figures = not args.no_figures
 
     def execute(self, lease: DomainLease) -> dict[str, Any]:
         from aist_selfdiag.plant.faults import PARAM, to_param
@@ -645,7 +649,7 @@ class LiveRun:
             'scenario': str(scenario_path(self.scenario_spec).resolve()),
             'wall_time_s': result['wall_s'], 'counts': result['counts'],
             'phases': self.phase_log, 'verdicts': self.verdicts,
-            'processes': self.session.usage(),
+            'processes': self.session.usage(), 'figures': self.figures,
         })
         proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report.job',
                                str(self.out)], stdin=subprocess.DEVNULL,

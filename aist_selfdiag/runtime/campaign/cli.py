@@ -81,6 +81,7 @@ def rerun(folder: CampaignFolder, index: int) -> int:
         raise ConfigError(f'--rerun {index}: run {index} has no record yet (--resume first)')
     old = runs[index]
     spec = folder.spec(index, folder.path / 'reruns', 0)
+    spec['figures'] = True  # a run looked at again is looked at whole
     spec['stop_event'] = None
     new = execute_run(spec)
     rev = code_revision()

@@ -91,6 +91,8 @@ def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
     cmd = [str(RUN_ALL), '--scenario', str(scenario), '--seed', str(spec['seed']),
            '--out', str(run_dir), '--knowledge', spec['knowledge'], '--single-process',
            '--no-progress']
+    if not spec.get('figures'):  # the campaign draws its own; --rerun K draws the run's
+        cmd.append('--no-figures')
     if spec['params_text'] is not None:
         overlay = inputs / 'params.yaml'
         overlay.write_text(spec['params_text'])
