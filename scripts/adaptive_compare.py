@@ -43,6 +43,7 @@ from aist_selfdiag.onboard.nominal import (  # noqa: E402
     planner_settings,
 )
 from aist_selfdiag.onboard.turn_planner import (  # noqa: E402
+    CRITERIA,
     AdaptivePhase,
     TurnPlanner,
     candidate_turns,
@@ -117,7 +118,8 @@ class Flight:
         return next((t for t, r in self.history if r <= level), math.inf)
 
 
-def compare(seed: int, params: dict, mode: str, max_turns: int, diagonals: bool) -> dict:
+def compare(seed: int, params: dict, mode: str, max_turns: int, diagonals: bool,
+            angles_deg: list[float], criterion: str) -> dict:
     """One seed: the fixed phase, then the adaptive phase to the fixed phase's final ratio.
 
     mode 'turns': both phases start after the hold, the fixed one flies quick's six turns
@@ -147,16 +149,19 @@ def compare(seed: int, params: dict, mode: str, max_turns: int, diagonals: bool)
     t_s = ada.fly()
     for item in prefix:
         t_s = ada.fly(item)
-    planner = TurnPlanner(ada.thresholds, planner_settings(params))
-    turns = candidate_turns(ANGLE_DEG * DEG, RATE_DEG_S * DEG, dwell, diagonals)
+    planner = TurnPlanner(ada.thresholds, planner_settings(params), criterion)
+    turns = candidate_turns([a * DEG for a in angles_deg], RATE_DEG_S * DEG, dwell, diagonals)
     phase = AdaptivePhase(planner, turns, max_turns, math.inf, t_start, goal=goal)
     while not phase.done:
         d = phase.next(ada.cal, t_s)
         if d.turn is not None:
-            t_s = ada.fly((d.turn.axis_body, ANGLE_DEG, RATE_DEG_S, ACCEL_DEG_S2, dwell))
+            t_s = ada.fly((d.turn.axis_body, d.turn.angle_rad / DEG, RATE_DEG_S, ACCEL_DEG_S2,
+                           dwell))
     names = [d.turn.name for d in phase.decisions if d.turn is not None]
     cpu = [d.cpu_s for d in phase.decisions]
     reached = ada.first_below(goal)
+    if len(angles_deg) > 1:
+        names = [n if '@' in n else f'{n}@{angles_deg[0]:g}' for n in names]
     return {'seed': seed, 'fixed_s': fixed_time, 'goal': goal,
             'adaptive_s': reached - t_start, 'turns': names,
             'cpu_max_s': max(cpu), 'cpu_mean_s': float(np.mean(cpu)),
@@ -241,6 +246,11 @@ def main() -> int:
     ap.add_argument('--diagonals', action='store_true',
                     help='the adaptive phase may also turn about the (+-1, +-1, +-1) axes')
     ap.add_argument('--max-turns', type=int, default=12)
+    ap.add_argument('--angles', type=float, nargs='+', default=None, metavar='DEG',
+                    help='the adaptive candidates\' angles, deg (default: params.yaml '
+                         'calibration.adaptive.angles_deg); one angle: the old comparison')
+    ap.add_argument('--criterion', choices=CRITERIA, default='per_second')
+
     ap.add_argument('--out', type=Path, default=None, help='write the table (Markdown)')
     ap.add_argument('--bound', type=int, default=0, metavar='N',
                     help='instead: the smallest largest ratio any sequence of 1..N turns '
@@ -248,6 +258,7 @@ def main() -> int:
     ap.add_argument('--width', type=int, default=8)
     args = ap.parse_args()
     params = load_params(None)
+    angles = args.angles or [float(a) for a in params['calibration.adaptive.angles_deg']]
     if args.bound:
         for n, (ratio, seq) in enumerate(bound(params, args.bound, args.width,
                                                args.diagonals), start=1):
@@ -256,7 +267,8 @@ def main() -> int:
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         t0 = time.perf_counter()
-        r = compare(seed, params, args.mode, args.max_turns, args.diagonals)
+        r = compare(seed, params, args.mode, args.max_turns, args.diagonals, angles,
+                    args.criterion)
         rows.append(r)
         print(f"seed {seed}: fixed {r['fixed_s']:.0f} s to {r['goal']:.3f} ({r['limit']}); "
               f"adaptive {r['adaptive_s']:.0f} s ({r['adaptive_s'] / r['fixed_s']:.0%}), "

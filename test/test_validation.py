@@ -168,6 +168,16 @@ PARAM_CASES = [
     # refused while reading the file
     Case('unknown_name', {'fog.arw_deg_h': [0.003, 0.003, 0.003]},
          ('unknown parameter', 'fog.arw_deg_h')),
+    Case('adaptive_angle_zero', {'calibration.adaptive.angles_deg': [60.0, 0.0]},
+         ('calibration.adaptive.angles_deg', '(0, 360]', '0')),
+    Case('adaptive_angle_above_a_revolution', {'calibration.adaptive.angles_deg': [400.0]},
+         ('calibration.adaptive.angles_deg', '(0, 360]', '400')),
+    Case('adaptive_angle_twice', {'calibration.adaptive.angles_deg': [60.0, 120.0, 60.0]},
+         ('calibration.adaptive.angles_deg', 'twice')),
+    Case('adaptive_angles_empty', {'calibration.adaptive.angles_deg': []},
+         ('calibration.adaptive.angles_deg', 'empty')),
+    Case('adaptive_angles_words', {'calibration.adaptive.angles_deg': ['wide', 'narrow']},
+         ('calibration.adaptive.angles_deg', 'numbers')),
     Case('not_yaml', '/**:\n  ros__parameters:\n    fog.rate_hz: [1\n', ('not valid YAML',)),
     Case('not_ros_shape', '/**:\n  ros__parameters: [1, 2]\n', ('ros__parameters',)),
 ]
@@ -266,6 +276,8 @@ SCENARIO_CASES = {
     'adaptive_diagonals_not_bool': (lambda d: _adaptive(d, {'angle_deg': 30.0,
                                                             'diagonals': 'yes'}),
                                     ("'turns' adaptive", 'diagonals')),
+    'adaptive_angle_word': (lambda d: _adaptive(d, {'angle_deg': 'often'}),
+                            ("'turns' adaptive", 'angle_deg', 'auto')),
 }
 
 
@@ -310,9 +322,10 @@ def test_defaults_are_valid():
     {'spacecraft.initial_attitude_xyzw': [0.0, 0.0, 2.0, 0.0], 'sim.seed': 2**40},
     {'sim.seed': 3.0},
     {'fault.later_added_s': 5.0, 'fault.names': ['a', 'b'], 'fault.on': False},
+    {'calibration.adaptive.angles_deg': [360.0, 45.5]},
 ], ids=['flat_plate', 'asymmetry_in_tolerance', 'permuted_axes', 'skewed_axes',
         'zero_noise', 'negative_bias', 'other_rates', 'unnormalised_attitude', 'float_seed',
-        'new_parameters'])
+        'new_parameters', 'turn_angles'])
 def test_valid_variations_pass(overlay):
     params = load_params()
     params.update(overlay)

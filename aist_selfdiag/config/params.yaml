@@ -111,6 +111,9 @@
     calibration.adaptive.threshold_time_offset_ms: 1.0       # 1-sigma goal, ms; 0: none
     calibration.adaptive.threshold_asymmetric_ppm: 20.0      # 1-sigma goal, ppm; 0: none
     calibration.adaptive.diagonals: false     # also the eight (+-1, +-1, +-1) turn axes
+    calibration.adaptive.angles_deg: [60.0, 120.0, 180.0, 270.0, 360.0]  # the candidate
+                                              # turn angles of a phase with angle_deg: auto
+                                              # (each in (0, 360] deg)
     diagnosis.mismatch_warn_deg_s: 3.0e-4     # |segment mismatch| of a channel for WARN
     diagnosis.mismatch_error_deg_s: 1.5e-3    # ... and for ERROR
     diagnosis.noise_warn_ratio: 1.5           # noise sigma / datasheet sigma for WARN

@@ -66,6 +66,7 @@ from aist_selfdiag.onboard.faults import (
 )
 from aist_selfdiag.onboard.noise_levels import GyroNoiseMeter
 from aist_selfdiag.onboard.nominal import (
+    adaptive_angles_rad,
     adaptive_thresholds,
     diagnosis_thresholds,
     fault_thresholds,
@@ -865,14 +866,15 @@ def result_message(est: CalibrationEstimate, t: int, source: str, applied: bool)
 def adaptive_phases(p: dict, planner: TurnPlanner) -> list[tuple[int, int, str, AdaptivePhase]]:
     """The run's adaptive phases, (budget start ns, budget end ns, name, phase) each:
     calibrator.adaptive_phases holds seven numbers per phase (budget start s, budget s, max
-    turns, angle deg, rate deg/s, dwell s, diagonals 0/1), calibrator.adaptive_phase_names
-    the names."""
+    turns, angle deg (0: the planner chooses among calibration.adaptive.angles_deg), rate
+    deg/s, dwell s, diagonals 0/1), calibrator.adaptive_phase_names the names."""
     flat = [float(v) for v in p.get('calibrator.adaptive_phases', []) or []]
     names = list(p.get('calibrator.adaptive_phase_names', []) or [])
     out = []
     for k in range(len(flat) // 7):
         t0, budget, turns, angle, rate, dwell, diag = flat[7 * k:7 * k + 7]
-        cands = candidate_turns(angle * DEG, rate * DEG, dwell, bool(diag))
+        angles = adaptive_angles_rad(p) if angle == 0.0 else angle * DEG
+        cands = candidate_turns(angles, rate * DEG, dwell, bool(diag))
         out.append((int(round(t0 * 1e9)), int(round((t0 + budget) * 1e9)),
                     names[k] if k < len(names) else f'adaptive{k + 1}',
                     AdaptivePhase(planner, cands, int(turns), budget, t0)))

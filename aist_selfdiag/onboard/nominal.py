@@ -155,3 +155,8 @@ def planner_settings(p: dict[str, Any]) -> PlannerSettings:
     st = nominal_star_tracker(p)
     return PlannerSettings(accel_rad_s2=num(p, 'controller.max_accel_deg_s2') * DEG,
                            st_period_s=1.0 / st.rate_hz, st_max_rate_rad_s=st.max_rate_rad_s)
+
+
+def adaptive_angles_rad(p: dict[str, Any]) -> list[float]:
+    """The candidate turn angles (rad) of an adaptive phase with angle_deg: auto."""
+    return [float(a) * DEG for a in p['calibration.adaptive.angles_deg']]

@@ -7,11 +7,19 @@ covariance a candidate turn would leave is predicted by feeding a copy of the ca
 that turn: the gyro readings reading = G_est w + b_est + a_est |e0.w| of the nominal slew
 (common.slew.SlewProfile: rate- and acceleration-limited, then a dwell), one per
 prediction step, and the star-tracker attitudes the estimate predicts, at the star
-tracker's nominal rate, none above its rate limit. Each turn is scored by its ratios
-sigma_k / threshold_k over the parameters (sigma_ratios); the planner picks the candidate
-whose largest ratio is smallest (leximax: candidates within TIE_FRACTION of that go to the
-second largest, and so on), and stops when the largest ratio is below 1 or the next turn
-no longer fits the phase's budget.
+tracker's nominal rate, none above its rate limit. Turns about one axis that differ only
+in their angle share their data up to the shorter one's deceleration (predict_all: one copy
+forked there), which about halves the cost of five angles from 60 to 360 deg.
+
+Candidates are axis x sense x angle (candidate_turns). Each is scored by its ratios
+sigma_k / threshold_k over the parameters (sigma_ratios). Criterion 'per_second' (the
+default): the candidate whose turn (slew and dwell, Turn.duration_s) lowers the measure
+sum_k log(max(ratio_k / goal, 1)) the most per second of its duration; candidates within
+TIE_FRACTION of the best rate, or all when none lowers it, go to the leximax of the ratios
+after the turn. Criterion 'leximax': the candidate whose largest ratio after the turn is
+smallest (candidates within TIE_FRACTION of that go to the second largest, and so on),
+whatever its duration. The planner stops when the largest ratio is below the goal or the
+next turn no longer fits the phase's budget.
 
 On-board code: it knows only the calibrator's state and the nominal parameters.
 Conventions: times ns (t_ns) or s (*_s); rates rad/s; angles rad; quaternions (x, y, z, w),
@@ -23,6 +31,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,7 +41,8 @@ from aist_selfdiag.common.slew import SlewProfile
 from aist_selfdiag.onboard.calibration.estimate import CalibrationEstimate
 from aist_selfdiag.onboard.calibration.lsq import LsqCalibrator
 
-TIE_FRACTION = 0.01  # largest ratios this close (relative) count as equal (leximax)
+TIE_FRACTION = 0.01  # ratios (or rates of the measure) this close (relative) count as equal
+CRITERIA = ('per_second', 'leximax')
 _BOX = ((1, 0, 0), (0, 1, 0), (0, 0, 1))
 _DIAGONALS = ((1, 1, 1), (1, -1, 1), (1, 1, -1), (-1, 1, 1))
 
@@ -85,11 +95,21 @@ def _finite(v: float) -> float:
     return math.inf if math.isnan(v) else v
 
 
+def measure(ratios: dict[str, float], goal: float = 1.0) -> float:
+    """sum over the parameters of log(max(ratio / goal, 1)): zero once every ratio is at or
+    below goal (NaN and infinite ratios count as 1e300)."""
+    out = 0.0
+    for v in ratios.values():
+        v = _finite(v)
+        out += math.log(max(min(v, 1e300) / goal, 1.0))
+    return out
+
+
 @dataclass(frozen=True)
 class Turn:
     """A candidate: a slew of angle_rad about axis_body at rate_rad_s, then dwell_s."""
 
-    name: str                # e.g. '+X', '-Y', '+(1,-1,1)'
+    name: str                # e.g. '+X', '-Y', '+(1,-1,1)'; several angles: '+X@120'
     axis_body: tuple[float, float, float]  # unit, body frame
     angle_rad: float         # > 0: the sense is in the axis
     rate_rad_s: float
@@ -100,10 +120,15 @@ class Turn:
         return _profile([0.0, 0.0, 0.0, 1.0], self, accel_rad_s2, 0.0).duration + self.dwell_s
 
 
-def candidate_turns(angle_rad: float, rate_rad_s: float, dwell_s: float,
+def candidate_turns(angle_rad: float | Sequence[float], rate_rad_s: float, dwell_s: float,
                     diagonals: bool = False) -> list[Turn]:
     """The turns about +-X, +-Y, +-Z (and with diagonals the eight (+-1, +-1, +-1) / sqrt 3)
-    of the body, each angle_rad (> 0) at rate_rad_s followed by dwell_s."""
+    of the body, each of every angle in angle_rad (one or a sequence, rad, > 0) at
+    rate_rad_s followed by dwell_s. With one angle the names are the axes ('+X'); with
+    several, axis@degrees ('+X@120')."""
+    angles = [abs(float(a)) for a in np.atleast_1d(np.asarray(angle_rad, dtype=float))]
+    if not angles or any(not (a > 0.0 and math.isfinite(a)) for a in angles):
+        raise ValueError(f'turn angles must be positive and finite, has {angles}')
     axes = [(np.array(a, dtype=float), ('+' if s > 0 else '-') + 'XYZ'[i])
             for i, a in enumerate(_BOX) for s in (1.0, -1.0)]
     if diagonals:
@@ -113,8 +138,10 @@ def candidate_turns(angle_rad: float, rate_rad_s: float, dwell_s: float,
     out = []
     for a, name in axes:
         sign = -1.0 if name[0] == '-' else 1.0
-        out.append(Turn(name, tuple((sign * a).tolist()), abs(float(angle_rad)),
-                        abs(float(rate_rad_s)), float(dwell_s)))
+        for ang in angles:
+            label = name if len(angles) == 1 else f'{name}@{math.degrees(ang):g}'
+            out.append(Turn(label, tuple((sign * a).tolist()), ang, abs(float(rate_rad_s)),
+                            float(dwell_s)))
     return out
 
 
@@ -141,6 +168,7 @@ class Decision:
     t_s: float                          # state time of the calibrator, s
     largest_now: tuple[str, float]      # (name, sigma / threshold) before the turn
     predicted: dict[str, tuple[str, float]] = field(default_factory=dict)  # turn -> largest
+    rate_per_s: dict[str, float] = field(default_factory=dict)  # turn -> measure drop / s
     turn: Turn | None = None
     reason: str = ''                    # 'chosen' | 'thresholds_met' | 'budget' | 'max_turns'
     cpu_s: float = 0.0                  # process CPU time the decision took
@@ -155,6 +183,7 @@ class Decision:
                 'angle_rad': self.turn.angle_rad, 'rate_rad_s': self.turn.rate_rad_s,
                 'dwell_s': self.turn.dwell_s},
             'predicted': {k: {'name': n, 'ratio': r} for k, (n, r) in self.predicted.items()},
+            'rate_per_s': dict(self.rate_per_s),
         }
 
 
@@ -169,9 +198,13 @@ class TurnPlanner:
         d.turn  # the turn to fly next, or None with d.reason
     """
 
-    def __init__(self, thresholds: Thresholds, settings: PlannerSettings) -> None:
+    def __init__(self, thresholds: Thresholds, settings: PlannerSettings,
+                 criterion: str = 'per_second') -> None:
+        if criterion not in CRITERIA:
+            raise ValueError(f'criterion must be one of {CRITERIA}, not {criterion!r}')
         self.thresholds = thresholds
         self.settings = settings
+        self.criterion = criterion
 
     def ratios(self, cal: LsqCalibrator) -> dict[str, float]:
         """sigma / threshold of the calibrator's current estimate."""
@@ -185,8 +218,53 @@ class TurnPlanner:
         self.fly(cal, turn)
         return cal.estimate()
 
+    def predicted_all(self, cal: LsqCalibrator, turns: list[Turn]) -> dict[str, dict]:
+        """sigma / threshold of the estimate each turn leaves (predict_all), by turn name."""
+        return {n: sigma_ratios(e, self.thresholds)
+                for n, e in self.predict_all(cal, turns).items()}
+
     def fly(self, cal: LsqCalibrator, turn: Turn) -> None:
         """Feeds cal (changed) the predicted data of turn (see predict)."""
+        _feed(cal, self._stream(cal, turn), -1, None)
+
+    def predict_all(self, cal: LsqCalibrator,
+                    turns: list[Turn]) -> dict[str, CalibrationEstimate]:
+        """predict(cal, t) for every turn, by name, at less cost: the turns about one axis at
+        one rate differ only from the shorter one's deceleration on (the same acceleration
+        and cruise before), so one copy of cal is fed the longest turn's data and forked
+        shortly before each shorter turn's deceleration, where the shorter turn's own data
+        take over. The same data as predict's, in the same order (to rounding)."""
+        out: dict[str, CalibrationEstimate] = {}
+        groups: dict[tuple, list[Turn]] = {}
+        for t in turns:
+            groups.setdefault((t.axis_body, t.rate_rad_s, t.dwell_s), []).append(t)
+        accel = self.settings.accel_rad_s2
+        for group in groups.values():
+            group = sorted(group, key=lambda t: t.angle_rad)
+            run = copy.deepcopy(cal)
+            t0_ns = run.time_ns
+            longest = self._stream(run, group[-1])
+            fed = -1
+            for t in group[:-1]:
+                prof = _profile([0.0, 0.0, 0.0, 1.0], t, accel, 0.0)
+                # both streams are the same before the shorter turn's deceleration
+                fork_ns = t0_ns + int(math.floor((prof.duration - prof._t_acc
+                                                  - _FORK_MARGIN_S) * 1e9))
+                if fork_ns <= max(fed, t0_ns):
+                    out[t.name] = self.predict(cal, t)
+                    continue
+                _feed(run, longest, fed, fork_ns)
+                fed = fork_ns
+                branch = copy.deepcopy(run)
+                _feed(branch, self._stream(cal, t), fork_ns, None)
+                out[t.name] = branch.estimate()
+            _feed(run, longest, fed, None)
+            out[group[-1].name] = run.estimate()
+        return out
+
+    def _stream(self, cal: LsqCalibrator, turn: Turn) -> dict:
+        """The predicted data of turn from cal's state time and attitude: gyro stamps ns,
+        readings rad/s, row length s, star-tracker stamps ns and attitudes."""
         t0_ns, q0 = cal.time_ns, cal.attitude
         if t0_ns is None or q0 is None:
             raise ValueError('the calibrator has no attitude yet (no star-tracker fix)')
@@ -210,21 +288,9 @@ class TurnPlanner:
         t_exp = ts * 1e-9 - tau
         rate = np.abs(_rate(prof, t_exp))
         keep = rate <= s.st_max_rate_rad_s
-        ts = ts[keep]
         q_st = (Rotation.from_quat(q0) * Rotation.from_rotvec(
             np.outer(prof.angles(t_exp[keep]), prof.axis))).as_quat()
-        dt_step = step_ns * 1e-9
-        i = 0
-        for t_st, q in zip(ts.tolist(), q_st):
-            k = int(np.searchsorted(tg, t_st, side='right'))
-            if k == i + 1:  # one gyro row per star-tracker sample: the per-sample form
-                cal.add_gyro(int(tg[i]), y[i], dt_step)
-            elif k > i:  # the gyro rows up to this star-tracker stamp, as one block
-                cal.add_gyros(tg[i:k], y[i:k], dt_step)
-            i = max(i, k)
-            cal.add_star_tracker(t_st, q)
-        if i < len(tg):
-            cal.add_gyros(tg[i:], y[i:], dt_step)
+        return {'tg': tg, 'y': y, 'dt': step_ns * 1e-9, 'ts': ts[keep], 'q': q_st}
 
     def decide(self, cal: LsqCalibrator, turns: list[Turn], remaining_s: float = math.inf,
                turns_left: int | None = None, goal: float = 1.0) -> Decision:
@@ -243,10 +309,19 @@ class TurnPlanner:
             d.reason = 'budget'
         else:
             keys = {}
+            m_now = measure(now, goal)
+            predicted = self.predicted_all(cal, fits)
             for t in fits:
-                r = sigma_ratios(self.predict(cal, t), self.thresholds)
+                r = predicted[t.name]
                 d.predicted[t.name] = largest(r)
                 keys[t.name] = sorted((_finite(v) for v in r.values()), reverse=True)
+                d.rate_per_s[t.name] = ((m_now - measure(r, goal))
+                                        / t.duration_s(self.settings.accel_rad_s2))
+            if self.criterion == 'per_second':
+                best = max(d.rate_per_s.values())
+                if best > 0.0:
+                    keys = {n: v for n, v in keys.items()
+                            if d.rate_per_s[n] >= best * (1.0 - TIE_FRACTION)}
             d.turn = next(t for t in fits if t.name == _leximin(keys))
             d.reason = 'chosen'
         d.cpu_s = time.process_time() - c0
@@ -262,6 +337,30 @@ def _leximin(keys: dict[str, list[float]]) -> str:
         if len(names) == 1:
             break
     return names[0]
+
+
+_FORK_MARGIN_S = 1.0  # forks this far before the deceleration: past the time offset
+                     # (tens of ms), the rate's difference step (1 ms) and a gyro row
+
+
+def _feed(cal: LsqCalibrator, data: dict, lo_ns: int, hi_ns: int | None) -> None:
+    """Feeds cal the stream's samples stamped in (lo_ns, hi_ns] (hi None: to its end), the
+    gyro rows up to each star-tracker stamp before it (one row: add_gyro, more: a block)."""
+    tg, y, dt, ts, q_st = data['tg'], data['y'], data['dt'], data['ts'], data['q']
+    i = int(np.searchsorted(tg, lo_ns, side='right'))
+    n = len(tg) if hi_ns is None else int(np.searchsorted(tg, hi_ns, side='right'))
+    j0 = int(np.searchsorted(ts, lo_ns, side='right'))
+    j1 = len(ts) if hi_ns is None else int(np.searchsorted(ts, hi_ns, side='right'))
+    for t_st, q in zip(ts[j0:j1].tolist(), q_st[j0:j1]):
+        k = min(int(np.searchsorted(tg, t_st, side='right')), n)
+        if k == i + 1:  # one gyro row per star-tracker sample: the per-sample form
+            cal.add_gyro(int(tg[i]), y[i], dt)
+        elif k > i:  # the gyro rows up to this star-tracker stamp, as one block
+            cal.add_gyros(tg[i:k], y[i:k], dt)
+        i = max(i, k)
+        cal.add_star_tracker(t_st, q)
+    if i < n:
+        cal.add_gyros(tg[i:n], y[i:n], dt)
 
 
 def _rate(prof: SlewProfile, t: np.ndarray) -> np.ndarray:

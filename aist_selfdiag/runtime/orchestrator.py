@@ -584,7 +584,7 @@ class LiveRun:
         s = self.session
         s.sync('plan_turn', t, ('calibrator',))
         t_ns = int(round(t * 1e9))
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + TURN_WAIT_S
         while t_ns not in s.turns:
             if time.monotonic() > deadline:
                 raise RunFailed(f'the calibrator chose no turn at sim time {t:g} s')
@@ -774,6 +774,8 @@ class ReplayRun:
 
 
 ADAPTIVE_INDEX = 1000  # plans of adaptive phase i: indices 1000 (i + 1) + k
+TURN_WAIT_S = 60.0  # wall s the calibrator may take for a turn decision (tens of
+                   # candidates when it chooses the angle too, on a loaded machine)
 
 
 def adaptive_params(scenario: Scenario) -> dict[str, Any]:

@@ -38,7 +38,9 @@ class AdaptiveSpec:
     """An adaptive calibration phase: up to max_turns turns of angle_deg (> 0) at rate_deg_s,
     each followed by dwell_s, about the body axis the on-board planner chooses (+-X, +-Y,
     +-Z; with diagonals also (+-1, +-1, +-1)), within budget_s from the phase's start delay;
-    it ends early once every sigma is below its threshold."""
+    it ends early once every sigma is below its threshold. angle_deg 0 (the scenario's
+    angle_deg: auto): the planner also chooses each turn's angle among
+    calibration.adaptive.angles_deg."""
 
     max_turns: int
     budget_s: float
@@ -183,16 +185,17 @@ def _adaptive(a: Any, where: str, room_s: float, default_rate: float) -> Adaptiv
         raise ConfigError(f'{where}: max_turns must be a whole number of at least 1')
     if not isinstance(a.get('diagonals', False), bool):
         raise ConfigError(f'{where}: diagonals must be true or false')
+    auto = isinstance(a['angle_deg'], str) and a['angle_deg'].strip().lower() == 'auto'
     try:
         budget = float(a.get('budget_s', room_s))
-        angle = float(a['angle_deg'])
+        angle = 0.0 if auto else float(a['angle_deg'])
         rate = float(a.get('rate_deg_s', default_rate))
         dwell = float(a.get('dwell_s', 0.0))
     except (TypeError, ValueError):
-        raise ConfigError(f'{where}: budget_s, angle_deg, rate_deg_s, dwell_s must be '
-                          'numbers') from None
-    if not (0.0 < angle <= 180.0):
-        raise ConfigError(f'{where}: angle_deg must be in (0, 180], has {angle:g}')
+        raise ConfigError(f'{where}: budget_s, angle_deg (or auto), rate_deg_s, dwell_s must '
+                          'be numbers') from None
+    if not auto and not (0.0 < angle <= 180.0):
+        raise ConfigError(f'{where}: angle_deg must be in (0, 180] or auto, has {angle:g}')
     if not (rate > 0 and math.isfinite(rate)):
         raise ConfigError(f'{where}: rate_deg_s must be positive and finite')
     if not (dwell >= 0 and math.isfinite(dwell)):

@@ -100,6 +100,7 @@ def validate_params(params: dict[str, Any]) -> None:
     _integer(params, 'sim.follower_nice', 0)
     _integer(params, 'noise.variance_min_samples', 2)
     _integer(params, 'noise.variance_every', 1)
+    _turn_angles(params, 'calibration.adaptive.angles_deg')
     if _number(params, 'sim.follower_nice') > 19:
         raise ConfigError('parameter sim.follower_nice must be at most 19 (a nice value)')
     if _number(params, 'sim.follower_batch_ms') > 1000.0:
@@ -242,6 +243,24 @@ def _integer(params: dict[str, Any], key: str, low: int) -> None:
     x = _number(params, key)
     if x != int(x) or x < low:
         raise ConfigError(f'parameter {key} must be a whole number, at least {low}, has {x:g}')
+
+
+def _turn_angles(params: dict[str, Any], key: str) -> None:
+    """A list of turn angles, each in (0, 360] deg, none twice."""
+    if key not in params:
+        raise ConfigError(f'missing parameter {key}')
+    try:
+        arr = np.asarray(params[key], dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f'parameter {key} must be a list of numbers') from None
+    if arr.size == 0:
+        raise ConfigError(f'parameter {key} must not be an empty list')
+    bad = [float(x) for x in arr if not (0.0 < x <= 360.0)]
+    if bad:
+        raise ConfigError(f'parameter {key}: every angle must be in (0, 360] deg, has '
+                          f'{bad[0]:g}')
+    if len(set(arr.tolist())) < arr.size:
+        raise ConfigError(f'parameter {key}: an angle is listed twice')
 
 
 def _check_timing(params: dict[str, Any]) -> None:

@@ -13,7 +13,7 @@ phases:
     start_s: 200.0
     end_s: 1150.0
     start_delay_s: 10.0
-    adaptive: {max_turns: 7, budget_s: 940.0, angle_deg: 60.0, rate_deg_s: 1.0, dwell_s: 15.0}
+    adaptive: {max_turns: 7, budget_s: 940.0, angle_deg: auto, rate_deg_s: 1.0, dwell_s: 15.0}
   - name: apply
     start_s: 1150.0
     end_s: 1400.0
