@@ -7,9 +7,11 @@ delay); the fixed one flies quick's six turns (60 deg about X, Y, Z out and back
 0.02 deg/s^2, 15 s dwells; turns+calibrate: also quick's three 60 deg turns about Z, 10 s
 dwells). --mode calibrate: both fly the six turns and the 50 s stabilisation, then the fixed
 phase flies quick's three calibration turns about Z (the worst channel). The adaptive phase
-flies turns of the same angle, rate and dwell, each chosen on board by onboard.turn_planner
-from the calibrator's state, until the largest ratio is at or below what the fixed phase
-ended with, or at most --max-turns turns. The data are the kinematic synthetic turns
+flies turns of the same rate and dwell, each chosen on board by onboard.turn_planner from
+the calibrator's state, axis, sense and angle (among params.yaml
+calibration.adaptive.angles_deg, or --angles; one angle: the axis and sense only), until
+the largest ratio is at or below what the fixed phase ended with, or at most --max-turns
+turns. The data are the kinematic synthetic turns
 (plant.synthetic: datasheet FOG errors with asymmetric scale factors, star tracker with
 40 ms latency and its rate noise law): the turns are flown exactly (no dynamics); the
 calibrator and the planner know only the nominal parameters. For each seed it prints the
@@ -17,7 +19,7 @@ fixed phase's time and final largest ratio, the adaptive phase's time to reach t
 and its turns, and the decisions' CPU time; --out writes the table as Markdown.
 
     .venv/bin/python scripts/adaptive_compare.py --seeds 10 --mode calibrate \
-        --out docs/adaptive_turns.md
+        --out docs/adaptive_turns_calibrate.md
 """
 
 from __future__ import annotations
@@ -197,12 +199,67 @@ def bound(params: dict, depth: int, width: int, diagonals: bool) -> list[tuple[f
     return best
 
 
-def markdown(rows: list[dict], command: str, args: argparse.Namespace) -> str:
+def _axis(token: str) -> tuple[float, float, float]:
+    """'+X', '-Z', '+(1,-1,1)' as a body unit axis."""
+    sign = -1.0 if token[0] == '-' else 1.0
+    body = token[1:]
+    if body.startswith('('):
+        v = np.array([float(c) for c in body[1:-1].split(',')]) / math.sqrt(3.0)
+    else:
+        v = np.eye(3)['XYZ'.index(body)]
+    return tuple((sign * v).tolist())
+
+
+def sequence(params: dict, mode: str,
+             tokens: list[str]) -> tuple[float, float, float, list[str]]:
+    """A given sequence of turns ('+Z@120 -Z@60 ...', axis@deg) flown as the adaptive phase
+    of seed 0 (turns or calibrate mode): (the fixed phase's final largest ratio and its
+    time s, the time the sequence reaches that ratio from the phase start (inf: never), each
+    turn's end time and largest ratio)."""
+    six = _fixed_plan(False)
+    dwell = DWELL_S
+    f = Flight(0, params)
+    t_start = f.fly() - DELAY_S
+    if mode == 'calibrate':
+        last = six[-1]
+        six[-1] = (*last[:4], last[4] + 50.0 + DELAY_S)
+        for item in six:
+            t_start = f.fly(item) - DELAY_S
+        dwell = 10.0
+    goal, fixed = compare_goal(params, mode)
+    out = []
+    for tok in tokens:
+        a, ang = tok.split('@')
+        t = f.fly((_axis(a), float(ang), RATE_DEG_S, ACCEL_DEG_S2, dwell))
+        name, value = largest(sigma_ratios(f.cal.estimate(), f.thresholds))
+        out.append(f'{tok} ends {t - t_start:.0f} s: {value:.3f} ({name})')
+    return goal, fixed, f.first_below(goal) - t_start, out
+
+
+def compare_goal(params: dict, mode: str) -> tuple[float, float]:
+    """The fixed phase's final largest ratio and its time, s (seed 0)."""
+    six = _fixed_plan(False)
+    f = Flight(0, params)
+    t_start = f.fly() - DELAY_S
+    plan = six
+    if mode == 'calibrate':
+        last = six[-1]
+        six[-1] = (*last[:4], last[4] + 50.0 + DELAY_S)
+        for item in six:
+            t_start = f.fly(item) - DELAY_S
+        plan = _fixed_plan(True)[6:]
+    for item in plan:
+        t_end = f.fly(item)
+    return f.ratio(), t_end - t_start
+
+
+def markdown(rows: list[dict], command: str, args: argparse.Namespace,
+             angles: list[float]) -> str:
     frac = [r['adaptive_s'] / r['fixed_s'] for r in rows]
     lines = [
         '# The adaptive calibration phase against the fixed turns',
         '',
-        'Command (about 20 s of CPU per seed):',
+        'Command:',
         '',
         f'    {command}',
         '',
@@ -210,25 +267,29 @@ def markdown(rows: list[dict], command: str, args: argparse.Namespace) -> str:
         'errors with asymmetric scale factors, star tracker with its latency and rate noise '
         'law); the on-board least-squares calibrator and turn planner know only the nominal '
         'parameters. Thresholds: params.yaml calibration.adaptive.*. Both phases start after '
-        f'a {HOLD_S:g} s hold with a {DELAY_S:g} s delay; turns {ANGLE_DEG:g} deg at '
+        f'a {HOLD_S:g} s hold with a {DELAY_S:g} s delay; fixed turns {ANGLE_DEG:g} deg at '
         f'{RATE_DEG_S:g} deg/s, {ACCEL_DEG_S2:g} deg/s^2. Fixed: ' + {
             'turns': "quick's six turns (X, Y, Z out and back, 15 s dwells)",
             'turns+calibrate': "quick's six turns and its three calibration turns about Z",
             'calibrate': "after quick's six turns and its 50 s stabilisation (flown by both), "
                          "quick's three calibration turns about Z (the worst channel, 10 s "
                          "dwells)"}[args.mode]
-        + '. Adaptive: turns of the same angle, rate and dwell; its time is from the phase '
-        'start (with its 10 s delay) until its largest sigma / threshold ratio is at or below '
-        'the fixed phase\'s final one (read every second).',
+        + '. Adaptive: turns of the same rate and dwell, '
+        + (f'{angles[0]:g} deg' if len(angles) == 1 else
+           'each of an angle the planner chooses among ' + ', '.join(f'{a:g}' for a in angles)
+           + ' deg')
+        + f' (criterion {args.criterion}); its time is from the phase start (with its 10 s '
+        'delay) until its largest sigma / threshold ratio is at or below the fixed phase\'s '
+        'final one (read every second).',
         '',
         '| seed | fixed phase s | fixed final largest ratio (parameter) | adaptive s to reach it '
-        '| adaptive / fixed | adaptive turns | decision CPU s (max) |',
+        '| adaptive / fixed | adaptive turns (axis@deg) | decision CPU s (mean, max) |',
         '| --- | --- | --- | --- | --- | --- | --- |',
     ]
     for r, f in zip(rows, frac):
         lines.append(f"| {r['seed']} | {r['fixed_s']:.0f} | {r['goal']:.3f} ({r['limit']}) | "
                      f"{r['adaptive_s']:.0f} | {f:.0%} | {' '.join(r['turns'])} | "
-                     f"{r['cpu_max_s']:.2f} |")
+                     f"{r['cpu_mean_s']:.2f}, {r['cpu_max_s']:.2f} |")
     lines += ['', f'Adaptive / fixed time over {len(rows)} seeds: mean {np.mean(frac):.0%}, '
               f'max {np.max(frac):.0%} (acceptance: at most 60 %).', '']
     return '\n'.join(lines)
@@ -256,9 +317,18 @@ def main() -> int:
                     help='instead: the smallest largest ratio any sequence of 1..N turns '
                          'reaches (beam search of --width over predictions)')
     ap.add_argument('--width', type=int, default=8)
+    ap.add_argument('--sequence', nargs='+', default=None, metavar='AXIS@DEG',
+                    help="instead: fly this sequence as the adaptive phase of seed 0 (e.g. "
+                         "+Z@90 -Z@60; --mode turns or calibrate) and print when it reaches "
+                         "the fixed phase's final largest ratio")
     args = ap.parse_args()
     params = load_params(None)
     angles = args.angles or [float(a) for a in params['calibration.adaptive.angles_deg']]
+    if args.sequence:
+        goal, fixed, reach, ends = sequence(params, args.mode, args.sequence)
+        print(f'goal {goal:.3f}: reached {reach:.0f} s ({reach / fixed:.0%} of the fixed '
+              f'{fixed:g} s); ' + '; '.join(ends))
+        return 0
     if args.bound:
         for n, (ratio, seq) in enumerate(bound(params, args.bound, args.width,
                                                args.diagonals), start=1):
@@ -277,7 +347,7 @@ def main() -> int:
               flush=True)
     if args.out is not None:
         command = '.venv/bin/python scripts/adaptive_compare.py ' + ' '.join(sys.argv[1:])
-        args.out.write_text(markdown(rows, command, args))
+        args.out.write_text(markdown(rows, command, args, angles))
     return 0
 
 
