@@ -364,8 +364,9 @@ def test_shared_predictions_are_the_single_ones(after_xy):
     the same sigmas to rounding (1e-9 relative: the block and per-sample gyro paths agree
     to rounding, a few ulp per step over some 10^4 steps)."""
     cal = after_xy[0]
-    turns = candidate_turns([a * DEG for a in (30.0, 90.0, 200.0)], RATE_DEG_S * DEG,
-                            DWELL_S)[:6]  # +X and -X at three angles
+    # +X and -X at four angles; 1 deg is a triangle (the ramps' 2 deg do not fit)
+    turns = candidate_turns([a * DEG for a in (1.0, 30.0, 90.0, 200.0)], RATE_DEG_S * DEG,
+                            DWELL_S)[:8]
     planner = TurnPlanner(THRESHOLDS, SETTINGS)
     shared = planner.predict_all(cal, turns)
     assert set(shared) == {t.name for t in turns}

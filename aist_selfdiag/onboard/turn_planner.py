@@ -246,10 +246,10 @@ class TurnPlanner:
             longest = self._stream(run, group[-1])
             fed = -1
             for t in group[:-1]:
-                prof = _profile([0.0, 0.0, 0.0, 1.0], t, accel, 0.0)
+                slew_s = _profile([0.0, 0.0, 0.0, 1.0], t, accel, 0.0).duration
+                ramp_s = min(t.rate_rad_s / accel, 0.5 * slew_s)  # one ramp (triangle: half)
                 # both streams are the same before the shorter turn's deceleration
-                fork_ns = t0_ns + int(math.floor((prof.duration - prof._t_acc
-                                                  - _FORK_MARGIN_S) * 1e9))
+                fork_ns = t0_ns + int(math.floor((slew_s - ramp_s - _FORK_MARGIN_S) * 1e9))
                 if fork_ns <= max(fed, t0_ns):
                     out[t.name] = self.predict(cal, t)
                     continue
