@@ -253,6 +253,35 @@ def compare_goal(params: dict, mode: str) -> tuple[float, float]:
     return f.ratio(), t_end - t_start
 
 
+def bench_predict(params: dict, angles_deg: list[float], repeats: int) -> int:
+    """Prints the median process CPU time of predicting every candidate (6 axes x the
+    angles, 10 s dwells) from the calibrator's state at the calibrate phase's start: shared
+    data (TurnPlanner.predict_all) against one TurnPlanner.predict per candidate."""
+    six = _fixed_plan(False)
+    last = six[-1]
+    six[-1] = (*last[:4], last[4] + 50.0 + DELAY_S)
+    f = Flight(0, params)
+    f.fly()
+    for item in six:
+        f.fly(item)
+    planner = TurnPlanner(f.thresholds, planner_settings(params))
+    turns = candidate_turns([a * DEG for a in angles_deg], RATE_DEG_S * DEG, 10.0)
+    times: dict[str, list[float]] = {'shared': [], 'separate': []}
+    for _ in range(repeats):
+        c0 = time.process_time()
+        planner.predict_all(f.cal, turns)
+        times['shared'].append(time.process_time() - c0)
+        c0 = time.process_time()
+        for t in turns:
+            planner.predict(f.cal, t)
+        times['separate'].append(time.process_time() - c0)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    print(f'{len(turns)} candidates, {repeats} repeats: shared {med["shared"]:.2f} s, '
+          f'separate {med["separate"]:.2f} s (median process CPU), ratio '
+          f'{med["shared"] / med["separate"]:.2f}')
+    return 0
+
+
 def markdown(rows: list[dict], command: str, args: argparse.Namespace,
              angles: list[float]) -> str:
     frac = [r['adaptive_s'] / r['fixed_s'] for r in rows]
@@ -317,15 +346,21 @@ def main() -> int:
                     help='instead: the smallest largest ratio any sequence of 1..N turns '
                          'reaches (beam search of --width over predictions)')
     ap.add_argument('--width', type=int, default=8)
-    ap.add_argument('--sequence', nargs='+', default=None, metavar='AXIS@DEG',
+    ap.add_argument('--bench-predict', type=int, default=0, metavar='N',
+                    help='instead: CPU time of one decision\'s predictions at the start of '
+                         'the calibrate phase (seed 0), shared (predict_all) against one '
+                         'predict per candidate, N repeats each; prints medians and ratio')
+    ap.add_argument('--sequence', default=None, metavar='"AXIS@DEG ..."',
                     help="instead: fly this sequence as the adaptive phase of seed 0 (e.g. "
-                         "+Z@90 -Z@60; --mode turns or calibrate) and print when it reaches "
-                         "the fixed phase's final largest ratio")
+                         "--sequence='+Z@90 -Z@60'; --mode turns or calibrate) and print "
+                         "when it reaches the fixed phase's final largest ratio")
     args = ap.parse_args()
     params = load_params(None)
     angles = args.angles or [float(a) for a in params['calibration.adaptive.angles_deg']]
+    if args.bench_predict:
+        return bench_predict(params, angles, args.bench_predict)
     if args.sequence:
-        goal, fixed, reach, ends = sequence(params, args.mode, args.sequence)
+        goal, fixed, reach, ends = sequence(params, args.mode, args.sequence.split())
         print(f'goal {goal:.3f}: reached {reach:.0f} s ({reach / fixed:.0%} of the fixed '
               f'{fixed:g} s); ' + '; '.join(ends))
         return 0
