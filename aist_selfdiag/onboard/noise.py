@@ -8,7 +8,9 @@ Rates are rad/s in the body frame, torques N m, momenta N m s, inertia kg m^2, t
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -16,8 +18,16 @@ from aist_selfdiag.common.orbit import (
     CircularOrbit,
     body_from_eci,
     gravity_gradient_torque,
-    skew,
 )
+
+_F64 = np.dtype(np.float64)
+
+
+def _floats3(v: np.ndarray) -> list[float]:
+    """A 3-vector as 3 Python floats."""
+    if type(v) is np.ndarray and v.dtype == _F64 and v.shape == (3,):
+        return v.tolist()
+    return np.asarray(v, dtype=float).reshape(3).tolist()
 
 
 class RecursiveMoments:
@@ -42,32 +52,46 @@ class RecursiveMoments:
     """
 
     def __init__(self) -> None:
+        # Per-axis values as lists of 3 floats: update() works on Python floats, with the
+        # operations, and so the results, of the elementwise numpy form.
         self.n = 0
-        self._m = np.zeros(3)  # paper's M_n, rad/s
-        self._dbar = np.zeros(3)  # paper's Dbar_n, rad^2/s^2
-        self._first = np.zeros(3)  # w_1, needed for M_2
-        self._wm = np.zeros(3)  # exact running mean, rad/s
-        self._ws = np.zeros(3)  # sum of squared deviations from the running mean, rad^2/s^2
+        self._m = [0.0, 0.0, 0.0]  # paper's M_n, rad/s
+        self._dbar = [0.0, 0.0, 0.0]  # paper's Dbar_n, rad^2/s^2
+        self._first = [0.0, 0.0, 0.0]  # w_1, needed for M_2
+        self._wm = [0.0, 0.0, 0.0]  # exact running mean, rad/s
+        self._ws = [0.0, 0.0, 0.0]  # sum of squared deviations from the running mean
 
     def update(self, sample: np.ndarray) -> None:
         """Add one sample (3,), rad/s: formula (11) literally, and Welford's update."""
-        x = np.asarray(sample, dtype=float).reshape(3)
+        self.add(*_floats3(sample))
+
+    def add(self, x0: float, x1: float, x2: float) -> None:
+        """update() with the sample as 3 floats, rad/s."""
         self.n += 1
         n = self.n
         if n == 1:
-            self._first = x.copy()
-            self._m = np.zeros(3)
-            self._dbar = np.zeros(3)
+            self._first = [x0, x1, x2]
+            self._m = [0.0, 0.0, 0.0]
+            self._dbar = [0.0, 0.0, 0.0]
         elif n == 2:
-            self._m = 0.5 * (self._first + x)
-            self._dbar = (x - self._m) ** 2
+            f0, f1, f2 = self._first
+            m0, m1, m2 = 0.5 * (f0 + x0), 0.5 * (f1 + x1), 0.5 * (f2 + x2)
+            self._m = [m0, m1, m2]
+            self._dbar = [(x0 - m0) * (x0 - m0), (x1 - m1) * (x1 - m1), (x2 - m2) * (x2 - m2)]
         else:
             a = (n - 1) / n
-            self._m = a * self._m + x / n
-            self._dbar = a * self._dbar + (x - self._m) ** 2 / n
-        delta = x - self._wm
-        self._wm = self._wm + delta / n
-        self._ws = self._ws + delta * (x - self._wm)
+            m0, m1, m2 = self._m
+            m0, m1, m2 = a * m0 + x0 / n, a * m1 + x1 / n, a * m2 + x2 / n
+            self._m = [m0, m1, m2]
+            d0, d1, d2 = self._dbar
+            self._dbar = [a * d0 + (x0 - m0) * (x0 - m0) / n, a * d1 + (x1 - m1) * (x1 - m1) / n,
+                          a * d2 + (x2 - m2) * (x2 - m2) / n]
+        w0, w1, w2 = self._wm
+        s0, s1, s2 = self._ws
+        e0, e1, e2 = x0 - w0, x1 - w1, x2 - w2  # delta
+        w0, w1, w2 = w0 + e0 / n, w1 + e1 / n, w2 + e2 / n
+        self._wm = [w0, w1, w2]
+        self._ws = [s0 + e0 * (x0 - w0), s1 + e1 * (x1 - w1), s2 + e2 * (x2 - w2)]
 
     def update_many(self, samples: np.ndarray) -> None:
         """Add N samples (N, 3), rad/s, at once; equal to N update() calls up to rounding."""
@@ -81,42 +105,43 @@ class RecursiveMoments:
         # Running exact mean M_k = c + sum(w - c) / k with c the mean so far (or w_1),
         # shifted by c against cancellation.
         if n0 >= 2:
-            c = self._m
+            c = np.array(self._m)
         elif n0 == 1:
-            c = self._first
+            c = np.array(self._first)
         else:
             c = x[0].copy()
         m_k = c + np.cumsum(x - c, axis=0) / k
         d_k = (x - m_k) ** 2
         if n0 >= 2:
-            total = n0 * self._dbar + d_k.sum(axis=0)
+            total = n0 * np.array(self._dbar) + d_k.sum(axis=0)
         else:
             d_k[k[:, 0] < 2.0] = 0.0  # D_1 = 0
             total = d_k.sum(axis=0)
             if n >= 2:
                 total = total + d_k[1 - n0]  # n Dbar_n = D_2 + sum_(k>=2) D_k
         if n0 == 0:
-            self._first = x[0].copy()
-        self._m = m_k[-1].copy() if n >= 2 else np.zeros(3)
-        self._dbar = total / n if n >= 2 else np.zeros(3)
+            self._first = x[0].tolist()
+        self._m = m_k[-1].tolist() if n >= 2 else [0.0, 0.0, 0.0]
+        self._dbar = (total / n).tolist() if n >= 2 else [0.0, 0.0, 0.0]
         # Welford's moments, merged with the batch's (Chan et al.).
         shift = x[0]
         mb = shift + (x - shift).mean(axis=0)
         s_b = ((x - mb) ** 2).sum(axis=0)
-        delta = mb - self._wm
-        self._wm = self._wm + delta * (count / n)
-        self._ws = self._ws + s_b + delta**2 * (n0 * count / n)
+        wm = np.array(self._wm)
+        delta = mb - wm
+        self._wm = (wm + delta * (count / n)).tolist()
+        self._ws = (np.array(self._ws) + s_b + delta**2 * (n0 * count / n)).tolist()
         self.n = n
 
     @property
     def mean(self) -> np.ndarray:
         """Paper's M_n (3,), rad/s (0 for n <= 1)."""
-        return self._m.copy()
+        return np.array(self._m)
 
     @property
     def variance(self) -> np.ndarray:
         """Paper's Dbar_n (3,), rad^2/s^2 (0 for n <= 1)."""
-        return self._dbar.copy()
+        return np.array(self._dbar)
 
     @property
     def sigma(self) -> np.ndarray:
@@ -126,17 +151,17 @@ class RecursiveMoments:
     @property
     def welford_mean(self) -> np.ndarray:
         """Exact running mean (3,), rad/s (= np.mean; 0 for n = 0)."""
-        return self._wm.copy()
+        return np.array(self._wm)
 
     @property
     def welford_variance(self) -> np.ndarray:
         """Exact running variance, ddof = 0 (= np.var), (3,), rad^2/s^2 (0 for n = 0)."""
-        return self._ws / self.n if self.n > 0 else np.zeros(3)
+        return np.array(self._ws) / self.n if self.n > 0 else np.zeros(3)
 
     @property
     def welford_sample_variance(self) -> np.ndarray:
         """Exact running variance, ddof = 1 (3,), rad^2/s^2 (nan for n < 2)."""
-        return self._ws / (self.n - 1) if self.n > 1 else np.full(3, np.nan)
+        return np.array(self._ws) / (self.n - 1) if self.n > 1 else np.full(3, np.nan)
 
     @property
     def welford_sigma(self) -> np.ndarray:
@@ -144,20 +169,18 @@ class RecursiveMoments:
         return np.sqrt(self.welford_variance)
 
 
-def _sym_columns(v: np.ndarray) -> np.ndarray:
-    """(3, 6) matrix whose column m is E_m v, E_m the symmetric basis xx, yy, zz, xy, xz, yz
-    (E_xy = e_x e_y^T + e_y e_x^T): dJ v = _sym_columns(v) @ (dJ_xx, ..., dJ_yz)."""
-    x, y, z = v.tolist()
-    return np.array(
-        [[x, 0.0, 0.0, y, z, 0.0], [0.0, y, 0.0, x, 0.0, z], [0.0, 0.0, z, 0.0, x, y]]
-    )
-
-
 def harmonic_number(n: int) -> float:
     """H_n = sum_(k=1..n) 1/k (the sum up to n = 1000, its asymptotic series beyond)."""
     if n <= 1000:
-        return math.fsum(1.0 / k for k in range(1, n + 1))
+        return _harmonic_sum(n)
     return math.log(n) + 0.5772156649015329 + 1.0 / (2 * n) - 1.0 / (12 * n * n)
+
+
+@functools.lru_cache(maxsize=1024)
+def _harmonic_sum(n: int) -> float:
+    """math.fsum of 1/k, k = 1..n (kept: the rate filter asks for the same n after every
+    restart of formula (11))."""
+    return math.fsum(1.0 / k for k in range(1, n + 1))
 
 
 def paper_variance_factor(n: int) -> float:
@@ -173,6 +196,33 @@ W, D, DJ, DS, FW, MU = (slice(0, 3), slice(3, 6), slice(6, 12), slice(12, 15),
 N_STATE = 21
 _STEPPING = np.r_[3:6, 15:18]  # d and f: the states with process noise
 NEW_REPORT_NMS = 1e-9  # a momentum input this far from its extrapolation is a new report
+_R6 = np.r_[0:3, 18:21]  # w and mu: the rows of F that are not the identity's
+_R6_BLOCK = np.ix_(_R6, _R6)
+_STEPPING_INT = tuple(_STEPPING.tolist())
+_EYE3 = np.eye(3)
+_EYE_W = np.eye(3, N_STATE)  # [I, 0] (3, 21)
+# Flat indices into the (3, 21) bracket of [A | B] = J^-1 [[L x] - [w x] J, I, G_J,
+# -diag(tau), -I, -[w x]] of the entries that change: the first block, G_J, -diag(tau) and
+# -[w x]'s off-diagonal ones (0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1).
+_N_VARIABLE = np.array(
+    [21 * i + j for i in range(3) for j in range(3)]
+    + [21 * i + 6 + j for i in range(3) for j in range(6)]
+    + [21 * i + 12 + i for i in range(3)]
+    + [21 * i + 18 + j for i, j in ((0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1))])
+# Flat indices into F's rows w, mu (6, 21) of dmu/dds = diag(tau) dt and dmu/df = I dt.
+_F6_VARIABLE = np.array([21 * (3 + i) + 12 + i for i in range(3)]
+                        + [21 * (3 + i) + 15 + i for i in range(3)])
+
+
+def _inverse3(s: np.ndarray) -> tuple[float, ...]:
+    """Inverse of a (3, 3) matrix by its adjugate, row-major as 9 floats (for the filter's
+    innovation covariances: symmetric positive definite, well conditioned)."""
+    (a, b, c), (d, e, f), (g, h, i) = s.tolist()
+    c0, c1, c2 = e * i - f * h, f * g - d * i, d * h - e * g
+    r = 1.0 / (a * c0 + b * c1 + c * c2)
+    return (c0 * r, (c * h - b * i) * r, (b * f - c * e) * r,
+            c1 * r, (a * i - c * g) * r, (c * d - a * f) * r,
+            c2 * r, (b * g - a * h) * r, (a * e - b * d) * r)
 
 
 class RateKalmanFilter:
@@ -298,6 +348,13 @@ class RateKalmanFilter:
         are in, every noise_every samples."""
         self.inertia = np.asarray(inertia, dtype=float).reshape(3, 3)
         self.inertia_inv = np.linalg.inv(self.inertia)
+        self._j = tuple(self.inertia.reshape(-1).tolist())  # J and J^-1 as 9 floats each
+        self._ji = tuple(self.inertia_inv.reshape(-1).tolist())
+        self._n = np.zeros((3, N_STATE))  # the bracket of [A | B] (predict), its constants:
+        self._n[:, D] = np.eye(3)
+        self._n[:, FW] = -np.eye(3)
+        self._n_flat = self._n.reshape(-1)
+        self._ab = np.zeros((3, N_STATE))  # [A | B]
         sig = np.zeros(N_STATE)
         sig[D] = disturbance_sigma
         sig[DJ] = np.concatenate((abs(inertia_rel_sigma) * np.abs(np.diagonal(self.inertia)),
@@ -339,19 +396,49 @@ class RateKalmanFilter:
         formula (11) restarts."""
         self.x = np.zeros(N_STATE)
         self.P = np.diag(self.prior_sigma**2)
-        self.Q = np.zeros((N_STATE, N_STATE))
-        self.F = np.eye(N_STATE)
-        self.H = np.zeros((3, N_STATE))
+        # The rows of F that are not the identity's, w then mu (``F``), and the variances
+        # of d and f in the last interval's Q (``Q``).
+        # One buffer for H (rows 0-2) and F's rows w, mu (3-8): H and F's rows w are both
+        # [A | B] scaled, plus [I, 0], in one operation.
+        self._hf = np.zeros((9, N_STATE))
+        self._hf[3:] = np.eye(N_STATE)[_R6]
+        self._hf_pair = self._hf[:6].reshape(2, 3, N_STATE)
+        self._hf_scale = np.zeros((2, 1, 1))  # -dt / 2, dt
+        self._f6 = self._hf[3:]
+        self._f6_flat = self._f6.reshape(-1)
+        self._f6_key: tuple | None = None  # (tau, dt) of F's rows mu
+        self._q6 = (0.0,) * 6
+        self.H = self._hf[:3]
         self.y = np.zeros(3)
         self.S = self.R.copy()
         self.K = np.zeros((N_STATE, 3))
         self.rate = np.zeros(3)
         self.rate_sigma = np.sqrt(np.diagonal(self.R)).copy()
         self.initialised = False
-        self.h_int: np.ndarray | None = None  # N m s, the command's integral (class doc)
-        self._h_next: np.ndarray | None = None  # the momentum input's extrapolation
-        self._inputs: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None
+        self._h_int: Sequence[float] | None = None  # N m s, the command's integral
+        self._h_next: Sequence[float] | None = None  # the momentum input's extrapolation
+        self._inputs: tuple | None = None  # the last inputs of predict()
+        self._z_pred = (0.0, 0.0, 0.0)  # the predicted mean rate over the interval
         self.restart_noise()
+
+    @property
+    def F(self) -> np.ndarray:  # noqa: N802 (filterpy's name)
+        """The last interval's Jacobian (21, 21): the identity but the rows of w and mu."""
+        f = np.eye(N_STATE)
+        f[_R6] = self._f6
+        return f
+
+    @property
+    def Q(self) -> np.ndarray:  # noqa: N802 (filterpy's name)
+        """The last interval's process noise F G Q_df G^T F^T (21, 21), already in P."""
+        fg = self.F[:, _STEPPING]
+        return (fg * np.array(self._q6)) @ fg.T
+
+    @property
+    def h_int(self) -> np.ndarray | None:
+        """The command's integral from the first momentum report (3,), N m s (class doc);
+        None before the first sample."""
+        return None if self._h_int is None else np.array(self._h_int)
 
     def restart_rate(self, torque: bool = False) -> None:
         """Re-initialise the rate from the next sample (e.g. after a new calibration is
@@ -372,7 +459,7 @@ class RateKalmanFilter:
     def restart_noise(self) -> None:
         """Restart formula (11) on the residuals (R keeps its value until it next adapts)."""
         self.residual_moments = RecursiveMoments()
-        self._hph_sum = np.zeros(3)
+        self._hph_sum = (0.0, 0.0, 0.0)  # sum of diag(H P+ H^T)
 
     @property
     def omega(self) -> np.ndarray:
@@ -407,35 +494,56 @@ class RateKalmanFilter:
         n = self.residual_moments.n
         if n < self.noise_min_samples:
             return self.datasheet_var.copy()
-        return self.residual_moments.variance / paper_variance_factor(n) + self._hph_sum / n
+        return (self.residual_moments.variance / paper_variance_factor(n)
+                + np.array(self._hph_sum) / n)
 
     def set_measurement_variance(self, var: np.ndarray) -> None:
         """Set R = diag(var), var (3,) rad^2/s^2 (with adapt_noise it adapts again)."""
         self.R = np.diag(self._checked_var(var))
 
-    def _acceleration(self, w: np.ndarray, h: np.ndarray, drive: np.ndarray) -> np.ndarray:
-        """w' = J^-1 (drive - w x (J w + h)), rad/s^2; drive = the body's torque but the
-        gyroscopic one, N m."""
-        wx, wy, wz = w.tolist()
-        lx, ly, lz = (self.inertia @ w + h).tolist()
-        gyro = np.array((wy * lz - wz * ly, wz * lx - wx * lz, wx * ly - wy * lx))
-        return self.inertia_inv @ (drive - gyro)
+    def _acceleration(self, w: tuple[float, float, float], h: tuple[float, float, float],
+                      drive: tuple[float, float, float]) -> tuple[float, float, float]:
+        """w' = J^-1 (drive - w x (J w + h)), rad/s^2, as 3 floats; drive = the body's torque
+        but the gyroscopic one, N m."""
+        j00, j01, j02, j10, j11, j12, j20, j21, j22 = self._j
+        wx, wy, wz = w
+        lx = j00 * wx + j01 * wy + j02 * wz + h[0]
+        ly = j10 * wx + j11 * wy + j12 * wz + h[1]
+        lz = j20 * wx + j21 * wy + j22 * wz + h[2]
+        ux = drive[0] - (wy * lz - wz * ly)
+        uy = drive[1] - (wz * lx - wx * lz)
+        uz = drive[2] - (wx * ly - wy * lx)
+        i00, i01, i02, i10, i11, i12, i20, i21, i22 = self._ji
+        return (i00 * ux + i01 * uy + i02 * uz, i10 * ux + i11 * uy + i12 * uz,
+                i20 * ux + i21 * uy + i22 * uz)
+
+    def _correct(self, ph: np.ndarray, s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, list]:
+        """The Kalman correction with P H^T = ph (21, 3), S (3, 3) and innovation y (3,):
+        x += K y, and P to the Joseph form as P + X + X^T (class doc); returns K (21, 3)
+        and S^-1 (3, 3) as 9 floats."""
+        s_inv = _inverse3(s)
+        k = ph @ np.array(s_inv).reshape(3, 3)  # K = P H^T S^-1
+        self.x += k @ y  # x+ = x- + K y
+        half = k @ s
+        half *= 0.5
+        half -= ph  # K S / 2 - P H^T
+        x_k = k @ half.T
+        self.P += x_k + x_k.T  # + X + X^T = K S K^T - K H P - P H^T K^T
+        return k, s_inv
 
     def update_momentum(self, h_report: np.ndarray) -> None:
         """Correct with a wheel-momentum report (3,), N m s, taken now (the start of the
         next interval): z_h = h_int + mu + v_h. h_int then takes the estimate of mu, so mu
         stays small (the same state, re-referenced)."""
-        hm = np.zeros((3, N_STATE))
-        hm[:, MU] = np.eye(3)  # H_h
-        y = np.asarray(h_report, dtype=float) - self.h_int - self.x[MU]  # y_h = z_h - H_h x
-        ph = self.P[:, MU]
-        s = self.P[MU, MU] + np.eye(3) * self.momentum_sigma**2  # S_h
-        k = ph @ np.linalg.inv(s)  # K_h
-        self.x = self.x + k @ y
-        ikh = np.eye(N_STATE) - k @ hm
-        p = ikh @ self.P @ ikh.T + (k * self.momentum_sigma**2) @ k.T  # Joseph form
-        self.P = 0.5 * (p + p.T)
-        self.h_int = self.h_int + self.x[MU]
+        r0, r1, r2 = _floats3(h_report)
+        i0, i1, i2 = self._h_int
+        m0, m1, m2 = self.x[MU].tolist()
+        y = np.array((r0 - i0 - m0, r1 - i1 - m1, r2 - i2 - m2))  # y_h = z_h - H_h x
+        ph = self.P[:, MU]  # P H_h^T, H_h = [0, I]
+        s = ph[MU] + _EYE3 * self.momentum_sigma**2  # S_h
+        self._correct(ph, s, y)
+        m0, m1, m2 = self.x[MU].tolist()
+        self._h_int = (i0 + m0, i1 + m1, i2 + m2)
         self.x[MU] = 0.0
 
     def predict(
@@ -454,82 +562,126 @@ class RateKalmanFilter:
         over the interval (3,), N m, or None (zero). Body frame. Before the first sample
         the inputs are only kept.
         """
-        tau = np.asarray(wheel_torque, dtype=float).reshape(3)
-        h_in = np.asarray(wheel_momentum, dtype=float).reshape(3)
-        m = np.zeros(3) if external_torque is None else np.asarray(external_torque, float)
+        tau = tx, ty, tz = _floats3(wheel_torque)
+        h_in = _floats3(wheel_momentum)
+        mx, my, mz = (0.0, 0.0, 0.0) if external_torque is None else _floats3(external_torque)
         dt = float(dt)
-        self._inputs = (tau, h_in, m, dt)
-        if self.h_int is None:
-            self.h_int = h_in.copy()
-        elif self._h_next is not None and np.any(np.abs(h_in - self._h_next) > NEW_REPORT_NMS):
-            self.update_momentum(h_in)
-        self._h_next = h_in + dt * tau
+        self._inputs = (tau, h_in, (mx, my, mz), dt)
+        hx, hy, hz = h_in
+        if self._h_int is None:
+            self._h_int = h_in
+        elif self._h_next is not None:
+            nx, ny, nz = self._h_next
+            if (abs(hx - nx) > NEW_REPORT_NMS or abs(hy - ny) > NEW_REPORT_NMS
+                    or abs(hz - nz) > NEW_REPORT_NMS):
+                self.update_momentum(h_in)
+        self._h_next = (hx + dt * tx, hy + dt * ty, hz + dt * tz)
+        i0, i1, i2 = self._h_int
+        self._h_int = (i0 + dt * tx, i1 + dt * ty, i2 + dt * tz)
         if not self.initialised:
-            self.h_int = self.h_int + dt * tau
             return
-        ji, x = self.inertia_inv, self.x
+        (w0x, w0y, w0z, d0, d1, d2, j0, j1, j2, j3, j4, j5, s0, s1, s2, f0, f1, f2,
+         mu0, mu1, mu2) = self.x.tolist()
+        h0x, h0y, h0z = i0 + mu0, i1 + mu1, i2 + mu2  # estimated true momentum at the start
+        ax, ay, az = tx * (1.0 + s0) + f0, ty * (1.0 + s1) + f1, tz * (1.0 + s2) + f2  # tau_a
         # Process noise of d and f, added before the interval they drive.
-        w0 = x[W]
-        h0 = self.h_int + x[MU]  # estimated true momentum at the interval start
-        tau_a = tau * (1.0 + x[DS]) + x[FW]  # applied wheel torque
-        spread = dt / self.disturbance_time_s + float(np.linalg.norm(w0)) * dt \
-            / self.disturbance_angle_rad
+        spread = dt / self.disturbance_time_s + math.sqrt(
+            w0x * w0x + w0y * w0y + w0z * w0z) * dt / self.disturbance_angle_rad
         q_d = 2.0 * self.disturbance_sigma**2 * spread  # Q_d = 2 s_d^2 (dt/T_d + |w| dt/phi_d)
-        dh = dt * tau_a  # the wheels' motion over the interval
-        band = self.friction_band_nms
-        reversal = np.abs(np.clip((h0 + dh) / band, -1.0, 1.0) - np.clip(h0 / band, -1.0, 1.0))
-        q_f = 2.0 * self.friction_sigma**2 * reversal + (self.viscous_sigma * dh) ** 2  # Q_f
-        q_diag = np.concatenate((np.full(3, q_d), q_f))
-        idx = _STEPPING
-        self.P[idx, idx] += q_diag
+        b = self.friction_band_nms
+        c_f = 2.0 * self.friction_sigma**2
+        v_f = self.viscous_sigma
+        q6 = [q_d, q_d, q_d]
+        for h0, a in ((h0x, ax), (h0y, ay), (h0z, az)):
+            dh = dt * a  # the wheels' motion over the interval
+            reversal = abs(min(max((h0 + dh) / b, -1.0), 1.0) - min(max(h0 / b, -1.0), 1.0))
+            q6.append(c_f * reversal + (v_f * dh) * (v_f * dh))  # Q_f
+        self._q6 = q6
+        p = self.P
+        if not (p.flags.c_contiguous and p.flags.writeable and p.dtype == _F64):
+            p = self.P = np.array(p, dtype=float)
+        for i, q in zip(_STEPPING_INT, q6):
+            p[i, i] += q
         # Mean: w by Heun, with h = h0 + tau_a s.
-        k0 = self._acceleration(w0, h0 + 0.5 * dt * tau_a, x[D] - tau_a + m)
-        w_m = w0 + 0.5 * dt * k0
-        g_j = -(_sym_columns(k0) + skew(w_m) @ _sym_columns(w_m))  # G_J
-        drive = x[D] + g_j @ x[DJ] - tau_a + m
-        k1 = self._acceleration(w0, h0, drive)
-        k2 = self._acceleration(w0 + dt * k1, h0 + dt * tau_a, drive)
-        w1 = w0 + 0.5 * dt * (k1 + k2)  # rate at t
-        self._z_pred = w0 + dt * (k1 / 3.0 + k2 / 6.0)  # mean rate over the interval
-        w_mid = 0.5 * (w0 + w1)
-        a_mat = ji @ (skew(self.inertia @ w_mid + h0 + 0.5 * dt * tau_a)
-                      - skew(w_mid) @ self.inertia)  # A at mid-interval
-        b = np.hstack((ji, ji @ g_j, -ji * tau, -ji, -ji @ skew(w_mid)))  # B (3, 18)
-        f = self.F
-        f[W, W] = np.eye(3) + a_mat * dt
-        f[W, 3:] = b * dt
-        f[MU, DS] = np.diag(tau) * dt
-        f[MU, FW] = np.eye(3) * dt
-        hm = self.H
-        hm[:, W] = np.eye(3) - 0.5 * dt * a_mat  # H = [I - A dt / 2, -B dt / 2]
-        hm[:, 3:] = -0.5 * dt * b
-        fg = f[:, idx]
-        self.Q = (fg * q_diag) @ fg.T  # Q = F G Q_df G^T F^T (already in P above)
-        x[W] = w1  # x- = f(x)
-        x[MU] = x[MU] + dt * (tau * x[DS] + x[FW])
-        self.h_int = self.h_int + dt * tau
-        self.P = f @ self.P @ f.T  # P- = F (P + G Q_df G^T) F^T = F P F^T + Q
+        half = 0.5 * dt
+        kx, ky, kz = self._acceleration(
+            (w0x, w0y, w0z), (h0x + half * ax, h0y + half * ay, h0z + half * az),
+            (d0 - ax + mx, d1 - ay + my, d2 - az + mz))
+        wx, wy, wz = w0x + half * kx, w0y + half * ky, w0z + half * kz  # mid-interval, Euler
+        g = (  # G_J = -(Gamma(k0) + [w x] Gamma(w)), row-major (3, 6)
+            -kx, wz * wy, -(wy * wz), -(ky - wz * wx), -(kz + wy * wx), -(wy * wy - wz * wz),
+            -(wz * wx), -ky, wx * wz, -(kx + wz * wy), -(wz * wz - wx * wx), -(kz - wx * wy),
+            wy * wx, -(wx * wy), -kz, -(wx * wx - wy * wy), -(kx - wy * wz), -(ky + wx * wz))
+        drive = (
+            d0 + (g[0] * j0 + g[1] * j1 + g[2] * j2 + g[3] * j3 + g[4] * j4 + g[5] * j5)
+            - ax + mx,
+            d1 + (g[6] * j0 + g[7] * j1 + g[8] * j2 + g[9] * j3 + g[10] * j4 + g[11] * j5)
+            - ay + my,
+            d2 + (g[12] * j0 + g[13] * j1 + g[14] * j2 + g[15] * j3 + g[16] * j4
+                  + g[17] * j5) - az + mz)
+        k1x, k1y, k1z = self._acceleration((w0x, w0y, w0z), (h0x, h0y, h0z), drive)
+        k2x, k2y, k2z = self._acceleration(
+            (w0x + dt * k1x, w0y + dt * k1y, w0z + dt * k1z),
+            (h0x + dt * ax, h0y + dt * ay, h0z + dt * az), drive)
+        w1 = (w0x + half * (k1x + k2x), w0y + half * (k1y + k2y),
+              w0z + half * (k1z + k2z))  # rate at t
+        self._z_pred = (w0x + dt * (k1x / 3.0 + k2x / 6.0), w0y + dt * (k1y / 3.0 + k2y / 6.0),
+                        w0z + dt * (k1z / 3.0 + k2z / 6.0))  # mean rate over the interval
+        # [A | B] = J^-1 [[L x] - [w x] J, I, G_J, -diag(tau), -I, -[w x]] at mid-interval.
+        wx, wy, wz = 0.5 * (w0x + w1[0]), 0.5 * (w0y + w1[1]), 0.5 * (w0z + w1[2])
+        j00, j01, j02, j10, j11, j12, j20, j21, j22 = self._j
+        lx = j00 * wx + j01 * wy + j02 * wz + h0x + half * ax
+        ly = j10 * wx + j11 * wy + j12 * wz + h0y + half * ay
+        lz = j20 * wx + j21 * wy + j22 * wz + h0z + half * az
+        self._n_flat[_N_VARIABLE] = (  # the entries of the bracket that change
+            -(wy * j20 - wz * j10), -lz - (wy * j21 - wz * j11), ly - (wy * j22 - wz * j12),
+            lz - (wz * j00 - wx * j20), -(wz * j01 - wx * j21), -lx - (wz * j02 - wx * j22),
+            -ly - (wx * j10 - wy * j00), lx - (wx * j11 - wy * j01), -(wx * j12 - wy * j02),
+            *g, -tx, -ty, -tz, wz, -wy, -wz, wx, wy, -wx)
+        ab = np.matmul(self.inertia_inv, self._n, out=self._ab)
+        scale = self._hf_scale
+        if scale[1, 0, 0] != dt:
+            scale[0, 0, 0], scale[1, 0, 0] = -half, dt
+        pair = np.multiply(ab, scale, out=self._hf_pair)
+        pair += _EYE_W  # H = [I - A dt / 2, -B dt / 2]; F's rows w [I + A dt, B dt]
+        if self._f6_key != (tx, ty, tz, dt):
+            self._f6_key = (tx, ty, tz, dt)
+            self._f6_flat[_F6_VARIABLE] = (tx * dt, ty * dt, tz * dt, dt, dt, dt)  # rows mu
+        # P- = F (P + G Q_df G^T) F^T = F P F^T + Q: F is the identity but in its rows
+        # w and mu (R6), so only P's rows and columns R6 change.
+        f6 = self._f6
+        fp = f6 @ p  # rows R6 of F P, = columns R6 of P F^T (P symmetric)
+        corner = fp @ f6.T
+        p[_R6] = fp
+        p[:, _R6] = fp.T
+        p[_R6_BLOCK] = 0.5 * (corner + corner.T)
+        self.x[_R6] = (*w1, mu0 + dt * (tx * s0 + f0), mu1 + dt * (ty * s1 + f1),
+                       mu2 + dt * (tz * s2 + f2))  # x- = f(x)
 
     def update(self, z: np.ndarray) -> None:
         """Correct with the gyro mean rate z (3,) rad/s over the interval just predicted;
         the first sample after a (re)start initialises the rate instead."""
-        z = np.asarray(z, dtype=float).reshape(3)
+        zx, zy, zz = _floats3(z)
         if not self.initialised:
-            self._initialise(z)
+            self._initialise(np.array((zx, zy, zz)))
             return
-        hm, r = self.H, self.R
-        self.y = z - self._z_pred  # y = z - h(x-)
+        hm = self.H
+        px, py, pz = self._z_pred
+        yx, yy, yz = zx - px, zy - py, zz - pz
+        self.y = np.array((yx, yy, yz))  # y = z - h(x-)
         ph = self.P @ hm.T
-        self.S = hm @ ph + r  # S = H P- H^T + R
-        self.K = ph @ np.linalg.inv(self.S)  # K = P- H^T S^-1
-        self.x = self.x + self.K @ self.y  # x+ = x- + K y
-        ikh = np.eye(N_STATE) - self.K @ hm
-        p = ikh @ self.P @ ikh.T + self.K @ r @ self.K.T  # P+ = (I-KH) P- (I-KH)^T + K R K^T
-        self.P = 0.5 * (p + p.T)
-        self.rate = self._z_pred + hm @ (self.K @ self.y)  # mean rate, first order in x+ - x-
-        hph = np.einsum("ij,jk,ik->i", hm, self.P, hm)  # diag(H P+ H^T)
+        self.S = hm @ ph
+        self.S += self.R  # S = H P- H^T + R
+        self.K, (a, b, c, d, e, f, g, h, i) = self._correct(ph, self.S, self.y)
+        # H K = (S - R) S^-1, so the mean rate z_pred + H K y = z - R S^-1 y and
+        # H P+ H^T = H P- H^T - H K H P- H^T = R - R S^-1 R (R diagonal).
+        r0, r1, r2 = self.R.item(0), self.R.item(4), self.R.item(8)
+        rate = (zx - r0 * (a * yx + b * yy + c * yz), zy - r1 * (d * yx + e * yy + f * yz),
+                zz - r2 * (g * yx + h * yy + i * yz))  # mean rate, first order in x+ - x-
+        self.rate = np.array(rate)
+        hph = (r0 - r0 * a * r0, r1 - r1 * e * r1, r2 - r2 * i * r2)  # diag(H P+ H^T)
         self.rate_sigma = np.sqrt(hph)
-        self._learn_noise(z - self.rate, hph)
+        self._learn_noise((zx - rate[0], zy - rate[1], zz - rate[2]), hph)
 
     def _initialise(self, z: np.ndarray) -> None:
         """Rate from the first sample, 1-sigma sqrt(R), uncorrelated with the rest."""
@@ -543,10 +695,12 @@ class RateKalmanFilter:
         self.rate_sigma = np.sqrt(np.diagonal(self.R)).copy()
         self.initialised = True
 
-    def _learn_noise(self, residual: np.ndarray, hph: np.ndarray) -> None:
+    def _learn_noise(self, residual: tuple[float, float, float],
+                     hph: tuple[float, float, float]) -> None:
         """Formula (11) on the posterior residual; R from it every noise_every samples."""
-        self.residual_moments.update(residual)
-        self._hph_sum += hph
+        self.residual_moments.add(*residual)
+        a, b, c = self._hph_sum
+        self._hph_sum = (a + hph[0], b + hph[1], c + hph[2])
         n = self.residual_moments.n
         if self.adapt_noise and n >= self.noise_min_samples and n % self.noise_every == 0:
             var = self.noise_variance
