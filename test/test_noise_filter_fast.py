@@ -1,29 +1,32 @@
 """The rate filter's fast form against the per-sample form it replaced, without ROS.
 
 ReferenceRateKalmanFilter below is RateKalmanFilter as of commit 2860211, verbatim (with
-the RecursiveMoments and helpers it used then): 21^3 products for F P F^T, the Joseph form
-with dense (21, 21) matrices, numpy calls per 3-vector. The fast form (onboard/noise.py)
-computes the same model and equations: F P F^T on the six rows and columns F changes, the
-Joseph form expanded with P H^T, the 3-vector arithmetic in Python floats, S^-1 by its
+the RecursiveMoments and helpers it used then): 21^3 products for F P F^T, the Joseph
+form with dense (21, 21) matrices, numpy calls per 3-vector. The fast form
+(onboard/noise.py) computes the same model and equations: F P F^T on the six rows and
+columns F changes, the Joseph form expanded with P H^T, the output's mean rate and sigma
+through H K = (S - R) S^-1, the 3-vector arithmetic in Python floats, S^-1 by its
 adjugate. Both are driven with the same synthetic inputs over thousands of samples: slews
 about changing axes with the wheel command changing every control period, momentum
 reports every 10 samples (which trigger update_momentum), restarts (restart_rate with and
-without torque, restart_noise, reset), a rate remapped as the noise estimator does after a
-calibration refresh, R adapting by formula (11), set_measurement_variance, the external
+without torque, restart_noise, reset), a rate remapped as the noise estimator does after
+a calibration refresh, R adapting by formula (11), set_measurement_variance, the external
 torque given (and sometimes None), inputs as lists and arrays.
 
 Tolerance, 1e-9 relative, from a floating-point argument: each step of both forms is the
 same algebra summed in another order or grouping (matrix products of at most 21 terms,
 the Joseph form (I - K H) P (I - K H)^T + K R K^T = P - K H P - P H^T K^T + K S K^T with P
-symmetric), so one step differs by O(21 eps) ~ 5e-15 relative to the magnitude of the
-terms, times the cancellation in P+ = P- - (what the sample teaches): P+ is 1/10 to 1/100
-of P- for the rate after a restart, so ~ 5e-13 at worst in one step. The filter does not
+symmetric, H P+ H^T = R - R S^-1 R for the gain K = P H^T S^-1), so one step differs by
+O(21 eps) ~ 5e-15 relative to the magnitude of the terms, times the cancellation in
+P+ = P- - (what the sample teaches): P+ is 1/10 to 1/100 of P- for the rate after a
+restart, H P+ H^T 1/25 to 1/50 of R, so ~ 5e-13 at worst in one step. The filter does not
 amplify such differences: the error of the state is propagated by (I - K H) F, contracting
 for what the filter observes, and a covariance difference by the Riccati recursion, which
 forgets it the same way; on what it does not observe (the constant states before the
 slews excite them) rounding only accumulates, as a random walk, sqrt(10^4) x 5e-15. That
-puts the expected differences at 1e-12 or below; 1e-9 leaves three orders of margin and
-would still catch any slip in the equations (one wrong term is a difference of order 1).
+puts the expected differences at the order of 1e-12 (measured: 4e-12 for x, 3e-12 for P,
+2e-13 for the rate and its sigma); 1e-9 leaves two to three orders of margin and still
+catches any slip in the equations (one wrong term is a difference of order 1).
 "Relative" is per quantity against its own scale: the rate against |rate| + its sigma, a
 state x_i against |x_i| + sqrt(P_ii), a covariance P_ij against sqrt(P_ii P_jj) (which
 bounds |P_ij|), a sigma against itself.

@@ -32,11 +32,19 @@ class CircularOrbit:
         # In-plane unit vectors: towards the ascending node, and 90 deg ahead of it.
         self._p = np.array([co, so, 0.0])
         self._q = np.array([-so * ci, co * ci, si])
+        self._p_floats, self._q_floats = tuple(self._p.tolist()), tuple(self._q.tolist())
 
     def unit_position_eci(self, t: float) -> np.ndarray:
         """Unit vector from the Earth's centre to the spacecraft in ECI at time t (s)."""
         u = self.arg_lat0 + self.mean_motion * t
         return math.cos(u) * self._p + math.sin(u) * self._q
+
+    def unit_position_eci_floats(self, t: float) -> tuple[float, float, float]:
+        """unit_position_eci(t) as 3 floats (the same arithmetic, without numpy)."""
+        u = self.arg_lat0 + self.mean_motion * t
+        c, s = math.cos(u), math.sin(u)
+        (p0, p1, p2), (q0, q1, q2) = self._p_floats, self._q_floats
+        return c * p0 + s * q0, c * p1 + s * q1, c * p2 + s * q2
 
     def position_eci(self, t: float) -> np.ndarray:
         """Position in ECI at time t (s), m."""

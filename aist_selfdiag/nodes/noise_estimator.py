@@ -91,24 +91,25 @@ class NoiseEstimatorNode(SimNode):
         self.pub_rate = self.publisher('/fog/rate_filtered')
         self.pub_noise = self.publisher('/noise/estimate')
         self.send_status('ready', 0, 0)
-        self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque)
-        self.subscribe('/rw/momentum', Vector3Stamped, self.on_momentum)
-        self.subscribe('/fog/imu_calibrated', Imu, self.on_rate)
+        self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque, raw=True)
+        self.subscribe('/rw/momentum', Vector3Stamped, self.on_momentum, raw=True)
+        self.subscribe('/fog/imu_calibrated', Imu, self.on_rate, raw=True)
         self.subscribe('/calibration/result', CalibrationResult, self.on_calibration)
         self.subscribe('/maneuver/plan', ManeuverPlan, self.on_plan)
         self.msg = wire.make('sensor_msgs/msg/Imu')
         self.msg.header.frame_id = 'body'
         self.msg.orientation_covariance[0] = -1.0
         self.msg.linear_acceleration_covariance[0] = -1.0
+        self.plan_now: tuple[int, int] | None = None  # the plan that held the last sample
 
-    def on_torque(self, msg: Vector3Stamped) -> None:
-        v = msg.vector
-        self.torque[from_msg(msg.header.stamp)] = np.array((v.x, v.y, v.z))
+    def on_torque(self, data: bytes) -> None:
+        t, v = _vector3_stamped(data)
+        self.torque[t] = np.array(v)
         self.process()
 
-    def on_momentum(self, msg: Vector3Stamped) -> None:
-        v = msg.vector
-        self.momentum[from_msg(msg.header.stamp)] = np.array((v.x, v.y, v.z))
+    def on_momentum(self, data: bytes) -> None:
+        t, v = _vector3_stamped(data)
+        self.momentum[t] = np.array(v)
         self.process()
 
     def on_calibration(self, msg: CalibrationResult) -> None:
@@ -121,11 +122,19 @@ class NoiseEstimatorNode(SimNode):
                                         np.asarray(msg.axes_body, dtype=float).reshape(3, 3)))
             self.process()
 
-    def on_rate(self, msg: Imu) -> None:
-        w = msg.angular_velocity
-        q = msg.orientation
-        att = None if msg.orientation_covariance[0] < 0 else np.array((q.x, q.y, q.z, q.w))
-        self.samples.append((from_msg(msg.header.stamp), np.array((w.x, w.y, w.z)), att))
+    def on_rate(self, data: bytes) -> None:
+        """A calibrated rate (Imu CDR bytes): its orientation is the attitude estimate
+        unless its covariance's first entry is negative (none yet)."""
+        got = wire.stamped_floats(data, wire.IMU_TO_ANGULAR_VELOCITY)
+        if got is None:
+            msg = wire.deserialize(data, 'sensor_msgs/msg/Imu')
+            w, q = msg.angular_velocity, msg.orientation
+            got = (from_msg(msg.header.stamp), (q.x, q.y, q.z, q.w,
+                                                 msg.orientation_covariance[0],
+                                                 *[0.0] * 8, w.x, w.y, w.z))
+        t, v = got
+        att = None if v[4] < 0 else np.array(v[0:4])
+        self.samples.append((t, np.array(v[13:16]), att))
         self.process()
 
     def on_plan(self, msg: ManeuverPlan) -> None:
@@ -139,7 +148,14 @@ class NoiseEstimatorNode(SimNode):
 
     def planned(self, t: int) -> bool:
         """Whether the plan of the phase holding the sample (t - dt, t] has arrived."""
-        return any(t0 < t <= t1 for t0, t1 in self.plans)
+        now = self.plan_now
+        if now is not None and now[0] < t <= now[1]:
+            return True
+        for t0, t1 in self.plans:
+            if t0 < t <= t1:
+                self.plan_now = (t0, t1)
+                return True
+        return False
 
     def on_command(self, cmd: SimCommand) -> None:
         t = int(round(cmd.t_end * 1e9))
@@ -175,7 +191,9 @@ class NoiseEstimatorNode(SimNode):
         m = self.msg
         m.header.stamp = wire.stamp(t)
         m.angular_velocity = wire.vector3(rate)
-        m.angular_velocity_covariance = np.diag(sigma ** 2).reshape(-1)
+        sx, sy, sz = sigma.tolist()
+        m.angular_velocity_covariance = np.array(
+            (sx * sx, 0.0, 0.0, 0.0, sy * sy, 0.0, 0.0, 0.0, sz * sz))  # diag(sigma^2)
         self.pub_rate(m)
         self.done_ns = t
         ctrl = self.timing.control_ns
@@ -231,6 +249,16 @@ class NoiseEstimatorNode(SimNode):
             variance_rad2_s2=np.asarray(var, float),
             sigma_rad_s=np.sqrt(np.asarray(var, float))))
 
+
+
+def _vector3_stamped(data: bytes) -> tuple[int, tuple[float, float, float]]:
+    """(stamp ns, vector) of Vector3Stamped CDR bytes."""
+    got = wire.stamped_floats(data, wire.VECTOR3_STAMPED)
+    if got is not None:
+        return got
+    msg = wire.deserialize(data, 'geometry_msgs/msg/Vector3Stamped')
+    v = msg.vector
+    return from_msg(msg.header.stamp), (v.x, v.y, v.z)
 
 
 def main() -> None:

@@ -14,11 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from aist_selfdiag.common.orbit import (
-    CircularOrbit,
-    body_from_eci,
-    gravity_gradient_torque,
-)
+from aist_selfdiag.common.orbit import CircularOrbit
 
 _F64 = np.dtype(np.float64)
 
@@ -198,7 +194,6 @@ _STEPPING = np.r_[3:6, 15:18]  # d and f: the states with process noise
 NEW_REPORT_NMS = 1e-9  # a momentum input this far from its extrapolation is a new report
 _R6 = np.r_[0:3, 18:21]  # w and mu: the rows of F that are not the identity's
 _R6_BLOCK = np.ix_(_R6, _R6)
-_STEPPING_INT = tuple(_STEPPING.tolist())
 _EYE3 = np.eye(3)
 _EYE_W = np.eye(3, N_STATE)  # [I, 0] (3, 21)
 # Flat indices into the (3, 21) bracket of [A | B] = J^-1 [[L x] - [w x] J, I, G_J,
@@ -282,12 +277,23 @@ class RateKalmanFilter:
     dw/d(d, dJ, ds, f, mu) = B dt, B = J^-1 [I, G_J, -diag(tau), -I, -[w x]];
     dmu/d(ds, f) = [diag(tau), I] dt.
 
+    How it is computed (the same equations, in fewer numpy calls; equal to the dense
+    per-sample form within rounding, test/test_noise_filter_fast.py): F is the identity
+    but in its six rows of w and mu (R6), so F P F^T changes only P's rows and columns R6:
+    they become F[R6] P (P symmetric), their crossing F[R6] P F[R6]^T, symmetrised. The
+    3-vector arithmetic (Heun's stages, G_J, the process noise) is done in Python floats;
+    [A | B] is one product J^-1 [[L x] - [w x] J, I, G_J, -diag(tau), -I, -[w x]].
+
     Measurements:
       - gyro: z is the MEAN rate over the interval, z = (1/dt) int w dt + v,
         v ~ N(0, ``R``), predicted to second order by the Heun stages; Jacobian on the
         state at the interval end ``H`` = [I - A dt / 2, -B dt / 2]. The output is the
         posterior of that mean rate, its prediction + H (x+ - x-), with 1-sigma
-        sqrt(diag(H P+ H^T)).
+        sqrt(diag(H P+ H^T)). Gain K = P- H^T S^-1, S = H P- H^T + R (S^-1 by its
+        adjugate), P+ by the Joseph form (I - K H) P- (I - K H)^T + K R K^T, which for a
+        symmetric P- is P- + X + X^T, X = K (K S / 2 - P- H^T)^T (computed so: exactly
+        symmetric, no (21, 21) products). With that K, H K = (S - R) S^-1, so the output
+        is z - R S^-1 y and diag(H P+ H^T) = diag(R - R S^-1 R), R being diagonal.
       - wheel momentum: a momentum input its extrapolation h + tau dt does not explain is
         a new report, z_h = h_int + mu + v_h, v_h ~ N(0, momentum_sigma^2 I), used before
         the interval is propagated (``update_momentum``). It sees ds and f apart from the
@@ -303,9 +309,11 @@ class RateKalmanFilter:
     order of R. Either is unbiased only as far as P is right; with the default statement
     H P+ H^T is 2-4 % of R, so an error of P matters little.
 
-    Attributes (filterpy names): x, P (21, 21), Q, F, H (3, 21), R (3, 3) rad^2/s^2, the
-    gyro's last innovation y (3,) rad/s, its covariance S (3, 3), gain K (21, 3); ``rate``
-    and ``rate_sigma`` (3,) rad/s, the last output; ``h_int`` (3,) N m s.
+    Attributes (filterpy names): x, P (21, 21), Q, F, H (3, 21), R (3, 3) rad^2/s^2 (always
+    diagonal), the gyro's last innovation y (3,) rad/s, its covariance S (3, 3), gain K
+    (21, 3); ``rate`` and ``rate_sigma`` (3,) rad/s, the last output; ``h_int`` (3,) N m s.
+    F, Q and h_int are made on access from what predict keeps; x and P are updated in
+    place (H is overwritten by each predict).
 
     Example, a spacecraft at rest, gyro at 10 Hz with 2.76e-6 rad/s (1.58e-4 deg/s) noise:
 
@@ -591,17 +599,22 @@ class RateKalmanFilter:
         b = self.friction_band_nms
         c_f = 2.0 * self.friction_sigma**2
         v_f = self.viscous_sigma
-        q6 = [q_d, q_d, q_d]
-        for h0, a in ((h0x, ax), (h0y, ay), (h0z, az)):
-            dh = dt * a  # the wheels' motion over the interval
-            reversal = abs(min(max((h0 + dh) / b, -1.0), 1.0) - min(max(h0 / b, -1.0), 1.0))
-            q6.append(c_f * reversal + (v_f * dh) * (v_f * dh))  # Q_f
-        self._q6 = q6
+        dx, dy, dz = dt * ax, dt * ay, dt * az  # the wheels' motion over the interval
+        rx = abs(min(max((h0x + dx) / b, -1.0), 1.0) - min(max(h0x / b, -1.0), 1.0))
+        ry = abs(min(max((h0y + dy) / b, -1.0), 1.0) - min(max(h0y / b, -1.0), 1.0))
+        rz = abs(min(max((h0z + dz) / b, -1.0), 1.0) - min(max(h0z / b, -1.0), 1.0))
+        vx, vy, vz = v_f * dx, v_f * dy, v_f * dz
+        q_fx, q_fy, q_fz = c_f * rx + vx * vx, c_f * ry + vy * vy, c_f * rz + vz * vz  # Q_f
+        self._q6 = (q_d, q_d, q_d, q_fx, q_fy, q_fz)
         p = self.P
         if not (p.flags.c_contiguous and p.flags.writeable and p.dtype == _F64):
             p = self.P = np.array(p, dtype=float)
-        for i, q in zip(_STEPPING_INT, q6):
-            p[i, i] += q
+        p[3, 3] += q_d  # the diagonal of d and f (_STEPPING)
+        p[4, 4] += q_d
+        p[5, 5] += q_d
+        p[15, 15] += q_fx
+        p[16, 16] += q_fy
+        p[17, 17] += q_fz
         # Mean: w by Heun, with h = h0 + tau_a s.
         half = 0.5 * dt
         kx, ky, kz = self._acceleration(
@@ -654,9 +667,14 @@ class RateKalmanFilter:
         corner = fp @ f6.T
         p[_R6] = fp
         p[:, _R6] = fp.T
-        p[_R6_BLOCK] = 0.5 * (corner + corner.T)
-        self.x[_R6] = (*w1, mu0 + dt * (tx * s0 + f0), mu1 + dt * (ty * s1 + f1),
-                       mu2 + dt * (tz * s2 + f2))  # x- = f(x)
+        corner = corner + corner.T
+        corner *= 0.5
+        p[_R6_BLOCK] = corner
+        x = self.x  # x- = f(x)
+        x[0], x[1], x[2] = w1
+        x[18] = mu0 + dt * (tx * s0 + f0)
+        x[19] = mu1 + dt * (ty * s1 + f1)
+        x[20] = mu2 + dt * (tz * s2 + f2)
 
     def update(self, z: np.ndarray) -> None:
         """Correct with the gyro mean rate z (3,) rad/s over the interval just predicted;
@@ -703,9 +721,12 @@ class RateKalmanFilter:
         self._hph_sum = (a + hph[0], b + hph[1], c + hph[2])
         n = self.residual_moments.n
         if self.adapt_noise and n >= self.noise_min_samples and n % self.noise_every == 0:
-            var = self.noise_variance
-            if np.all(var > 0.0) and np.all(np.isfinite(var)):
-                self.R = np.diag(var)
+            factor = paper_variance_factor(n)  # noise_variance, in floats
+            d0, d1, d2 = self.residual_moments._dbar
+            h0, h1, h2 = self._hph_sum
+            v0, v1, v2 = d0 / factor + h0 / n, d1 / factor + h1 / n, d2 / factor + h2 / n
+            if (0.0 < v0 < math.inf and 0.0 < v1 < math.inf and 0.0 < v2 < math.inf):
+                self.R = np.array(((v0, 0.0, 0.0), (0.0, v1, 0.0), (0.0, 0.0, v2)))
 
     def step(
         self,
@@ -734,8 +755,22 @@ def gravity_gradient_model(
     inertia: np.ndarray, q_body_eci: np.ndarray, orbit: CircularOrbit, t: float
 ) -> np.ndarray:
     """Modelled gravity-gradient torque (3,), N m, body frame, at time t (s) for a measured
-    attitude q (x, y, z, w), body in ECI, e.g. the star tracker's: external_torque input."""
-    r_body = body_from_eci(np.asarray(q_body_eci, dtype=float), orbit.unit_position_eci(t))
-    return gravity_gradient_torque(np.asarray(inertia, dtype=float), r_body, orbit.mean_motion)
+    attitude q (x, y, z, w), body in ECI, e.g. the star tracker's: external_torque input.
 
-
+    3 n^2 r x (J r) with r = R(q)^T r_eci (common.orbit's gravity_gradient_torque and
+    body_from_eci, q scaled by 1/|q|^2 alike), in Python floats."""
+    x, y, z, w = np.asarray(q_body_eci, dtype=float).reshape(4).tolist()
+    ex, ey, ez = orbit.unit_position_eci_floats(t)
+    s = 2.0 / (x * x + y * y + z * z + w * w)
+    xx, yy, zz = s * x * x, s * y * y, s * z * z
+    xy, xz, yz, wx, wy, wz = s * x * y, s * x * z, s * y * z, s * w * x, s * w * y, s * w * z
+    rx = (1.0 - yy - zz) * ex + (xy + wz) * ey + (xz - wy) * ez
+    ry = (xy - wz) * ex + (1.0 - xx - zz) * ey + (yz + wx) * ez
+    rz = (xz + wy) * ex + (yz - wx) * ey + (1.0 - xx - yy) * ez
+    j00, j01, j02, j10, j11, j12, j20, j21, j22 = (
+        np.asarray(inertia, dtype=float).reshape(9).tolist())
+    jx = j00 * rx + j01 * ry + j02 * rz
+    jy = j10 * rx + j11 * ry + j12 * rz
+    jz = j20 * rx + j21 * ry + j22 * rz
+    c = 3.0 * orbit.mean_motion**2
+    return np.array((c * (ry * jz - rz * jy), c * (rz * jx - rx * jz), c * (rx * jy - ry * jx)))

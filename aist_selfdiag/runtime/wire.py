@@ -227,9 +227,12 @@ _DECODERS: dict[str, Callable[[bytes], Any]] = {
 # Fixed places of the float64 fields a node reads fast, counted in bytes from the 8-aligned
 # end of the header's frame_id (little-endian CDR): (first byte, how many).
 IMU_ANGULAR_VELOCITY = (104, 3)   # sensor_msgs/msg/Imu angular_velocity x, y, z
+IMU_TO_ANGULAR_VELOCITY = (0, 16)  # Imu orientation x, y, z, w, its covariance (9), then
+#                                    angular_velocity x, y, z
 QUATERNION_STAMPED = (0, 4)       # geometry_msgs/msg/QuaternionStamped quaternion x, y, z, w
+VECTOR3_STAMPED = (0, 3)          # geometry_msgs/msg/Vector3Stamped vector x, y, z
 _STAMP = struct.Struct('<iI')
-_FLOATS = {n: struct.Struct(f'<{n}d') for n in (3, 4)}
+_FLOATS = {n: struct.Struct(f'<{n}d') for n in (3, 4, 16)}
 
 
 def stamped_floats(data: bytes, field: tuple[int, int]) -> tuple[int, tuple[float, ...]] | None:
