@@ -62,9 +62,12 @@ class BenchSimNode:
 
     def __init__(self, name: str) -> None:
         self.handlers: dict = {}
+        self.sent: dict[str, list[bytes]] = {}
 
     def publisher(self, name: str):
-        return wire.to_bytes
+        sent = self.sent.setdefault(name, []).append
+        to_bytes = wire.to_bytes
+        return lambda msg: sent(to_bytes(msg))
 
     def subscribe(self, name: str, msg_class: type, callback, raw: bool = False) -> None:
         if raw:
@@ -200,9 +203,18 @@ def main() -> int:
 
         t_old, t_new = lockstep([node_step(nodes[0]), node_step(nodes[1])], n)
         report('node per sample', t_old, t_new, skip)
-        a, b = nodes[0].filter, nodes[1].filter
-        print(f'{"":>16}  node filters at the end: largest rate difference '
-              f'{np.max(np.abs(a.rate - b.rate) / (np.abs(a.rate) + a.rate_sigma)):.2g}')
+        decode = wire.decoder('sensor_msgs/msg/Imu')
+        worst = 0.0
+        for a, b in zip(*(nd.sent['/fog/rate_filtered'] for nd in nodes), strict=True):
+            ma, mb = decode(a), decode(b)
+            va, vb = ma.angular_velocity, mb.angular_velocity
+            ra, rb = np.array((va.x, va.y, va.z)), np.array((vb.x, vb.y, vb.z))
+            ca, cb = ma.angular_velocity_covariance, mb.angular_velocity_covariance
+            assert ma.header == mb.header
+            worst = max(worst, float(np.max(np.abs(ra - rb) / (np.abs(ra) + np.sqrt(ca[::4])))),
+                        float(np.max(np.abs(ca - cb)) / np.max(ca)))
+        print(f'{"":>16}  /fog/rate_filtered, largest difference of the rate / (|rate| + '
+              f'sigma) or of the covariance / its largest entry: {worst:.2g}')
     return 0
 
 

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import deque
 
 import numpy as np
 import pytest
@@ -684,3 +685,44 @@ def test_gravity_gradient_model_equals_the_rotation_form():
         b = reference_gravity_gradient_model(J_DESIGN, q, orbit, t)
         worst = max(worst, float(np.max(np.abs(a - b)) / np.linalg.norm(b)))
     assert worst <= RTOL
+
+
+def test_noise_estimator_reads_its_inputs_as_decoding_does():
+    """The node reads the calibrated rate (Imu) and the wheel command and momentum
+    (Vector3Stamped) in place from their CDR bytes; the stamps and values are those of the
+    decoded messages, to the bit, for little-endian bytes (read in place) and big-endian
+    ones (decoded), with and without an attitude."""
+    from aist_selfdiag.nodes.noise_estimator import NoiseEstimatorNode
+    from aist_selfdiag.runtime import wire
+
+    node = NoiseEstimatorNode.__new__(NoiseEstimatorNode)  # no ROS: only the readers
+    node.samples, node.torque, node.momentum = deque(), {}, {}
+    node.process = lambda: None
+    rng = np.random.default_rng(8)
+    expected = []
+    for k in range(12):
+        t = 1_000_000_000 * (k + 3) + 123_456 * k
+        imu = wire.make('sensor_msgs/msg/Imu')
+        imu.header = wire.Header(stamp=wire.stamp(t), frame_id='body')
+        imu.angular_velocity = wire.vector3(1e-3 * rng.standard_normal(3))
+        imu.orientation = wire.quaternion(rng.standard_normal(4))
+        imu.orientation_covariance[0] = -1.0 if k % 3 == 0 else 1e-9
+        vec = wire.make('geometry_msgs/msg/Vector3Stamped',
+                        header=wire.Header(stamp=wire.stamp(t), frame_id='body'),
+                        vector=wire.vector3(rng.standard_normal(3)))
+        little = k % 2 == 0
+        for msg, handler in ((imu, node.on_rate), (vec, node.on_torque),
+                             (vec, node.on_momentum)):
+            data = wire.to_bytes(msg) if little else bytes(
+                wire.serialize(msg, msg.__msgtype__, little_endian=False))
+            handler(data)
+        w, q = imu.angular_velocity, imu.orientation
+        expected.append((t, (w.x, w.y, w.z),
+                         None if k % 3 == 0 else (q.x, q.y, q.z, q.w),
+                         (vec.vector.x, vec.vector.y, vec.vector.z)))
+    assert len(node.samples) == len(expected)
+    for (t, w, att), (t_e, w_e, att_e, v_e) in zip(node.samples, expected, strict=True):
+        assert t == t_e and w.tolist() == list(w_e)
+        assert (att is None) == (att_e is None)
+        assert att is None or att.tolist() == list(att_e)
+        assert list(node.torque[t]) == list(v_e) == list(node.momentum[t])

@@ -71,8 +71,8 @@ class NoiseEstimatorNode(SimNode):
         self.orbit = orbit_params(p)
         self.gravity_gradient = bool(p['noise.gravity_gradient_model'])
         self.samples: deque = deque()
-        self.torque: dict[int, np.ndarray] = {}
-        self.momentum: dict[int, np.ndarray] = {}  # reported wheel momentum by stamp
+        self.torque: dict[int, tuple[float, ...]] = {}  # wheel command by stamp, N m
+        self.momentum: dict[int, tuple[float, ...]] = {}  # reported momentum by stamp, N m s
         self.apply_ns: list[int] = []  # calibration switches still ahead, in order
         self.plans: list[tuple[int, int]] = []  # (start, end) ns of the plans received
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
@@ -104,12 +104,12 @@ class NoiseEstimatorNode(SimNode):
 
     def on_torque(self, data: bytes) -> None:
         t, v = _vector3_stamped(data)
-        self.torque[t] = np.array(v)
+        self.torque[t] = v
         self.process()
 
     def on_momentum(self, data: bytes) -> None:
         t, v = _vector3_stamped(data)
-        self.momentum[t] = np.array(v)
+        self.momentum[t] = v
         self.process()
 
     def on_calibration(self, msg: CalibrationResult) -> None:
@@ -182,7 +182,9 @@ class NoiseEstimatorNode(SimNode):
             t_switch = self.apply_ns.pop(0)
             self.switch_calibration(t_switch, self.applied.pop(t_switch))
         tau = self.torque[t_c]
-        h = self.momentum[t_c] + tau * ((t - self.timing.step_ns - t_c) * 1e-9)
+        s = (t - self.timing.step_ns - t_c) * 1e-9
+        (m0, m1, m2), (a0, a1, a2) = self.momentum[t_c], tau
+        h = (m0 + a0 * s, m1 + a1 * s, m2 + a2 * s)  # the report extrapolated to t - dt
         external = None
         if self.gravity_gradient and att is not None:
             external = gravity_gradient_model(self.inertia, att, self.orbit,
@@ -190,7 +192,7 @@ class NoiseEstimatorNode(SimNode):
         rate, sigma = self.filter.step(z, self.dt, tau, h, external)
         m = self.msg
         m.header.stamp = wire.stamp(t)
-        m.angular_velocity = wire.vector3(rate)
+        m.angular_velocity = wire.vector3(rate.tolist())
         sx, sy, sz = sigma.tolist()
         m.angular_velocity_covariance = np.array(
             (sx * sx, 0.0, 0.0, 0.0, sy * sy, 0.0, 0.0, 0.0, sz * sz))  # diag(sigma^2)

@@ -20,9 +20,13 @@ _F64 = np.dtype(np.float64)
 
 
 def _floats3(v: np.ndarray) -> list[float]:
-    """A 3-vector as 3 Python floats."""
+    """A 3-vector (array or sequence) as 3 Python floats."""
     if type(v) is np.ndarray and v.dtype == _F64 and v.shape == (3,):
         return v.tolist()
+    if type(v) in (tuple, list) and len(v) == 3:
+        a, b, c = v
+        if type(a) is float and type(b) is float and type(c) is float:
+            return [a, b, c]
     return np.asarray(v, dtype=float).reshape(3).tolist()
 
 
