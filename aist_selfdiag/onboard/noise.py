@@ -416,6 +416,7 @@ class RateKalmanFilter:
         self._hf[3:] = np.eye(N_STATE)[_R6]
         self._hf_pair = self._hf[:6].reshape(2, 3, N_STATE)
         self._hf_scale = np.zeros((2, 1, 1))  # -dt / 2, dt
+        self._hf_dt = 0.0
         self._f6 = self._hf[3:]
         self._f6_flat = self._f6.reshape(-1)
         self._f6_key: tuple | None = None  # (tau, dt) of F's rows mu
@@ -529,13 +530,18 @@ class RateKalmanFilter:
         return (i00 * ux + i01 * uy + i02 * uz, i10 * ux + i11 * uy + i12 * uz,
                 i20 * ux + i21 * uy + i22 * uz)
 
-    def _correct(self, ph: np.ndarray, s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, list]:
-        """The Kalman correction with P H^T = ph (21, 3), S (3, 3) and innovation y (3,):
-        x += K y, and P to the Joseph form as P + X + X^T (class doc); returns K (21, 3)
-        and S^-1 (3, 3) as 9 floats."""
-        s_inv = _inverse3(s)
-        k = ph @ np.array(s_inv).reshape(3, 3)  # K = P H^T S^-1
-        self.x += k @ y  # x+ = x- + K y
+    def _correct(self, ph: np.ndarray, s: np.ndarray, y: Sequence[float]
+                 ) -> tuple[np.ndarray, tuple[float, ...]]:
+        """The Kalman correction with P H^T = ph (21, 3), S (3, 3) and innovation y (3
+        floats): x += K y, and P to the Joseph form as P + X + X^T (class doc); returns K
+        (21, 3) and S^-1 (3, 3) as 9 floats."""
+        s_inv = a, b, c, d, e, f, g, h, i = _inverse3(s)
+        y0, y1, y2 = y
+        k_ky = ph @ np.array(((a, b, c, a * y0 + b * y1 + c * y2),
+                              (d, e, f, d * y0 + e * y1 + f * y2),
+                              (g, h, i, g * y0 + h * y1 + i * y2)))  # [K, K y] = P H^T S^-1 [I, y]
+        k = k_ky[:, :3]  # K = P H^T S^-1
+        self.x += k_ky[:, 3]  # x+ = x- + K y
         half = k @ s
         half *= 0.5
         half -= ph  # K S / 2 - P H^T
@@ -550,7 +556,7 @@ class RateKalmanFilter:
         r0, r1, r2 = _floats3(h_report)
         i0, i1, i2 = self._h_int
         m0, m1, m2 = self.x[MU].tolist()
-        y = np.array((r0 - i0 - m0, r1 - i1 - m1, r2 - i2 - m2))  # y_h = z_h - H_h x
+        y = (r0 - i0 - m0, r1 - i1 - m1, r2 - i2 - m2)  # y_h = z_h - H_h x
         ph = self.P[:, MU]  # P H_h^T, H_h = [0, I]
         s = ph[MU] + _EYE3 * self.momentum_sigma**2  # S_h
         self._correct(ph, s, y)
@@ -656,10 +662,10 @@ class RateKalmanFilter:
             -ly - (wx * j10 - wy * j00), lx - (wx * j11 - wy * j01), -(wx * j12 - wy * j02),
             *g, -tx, -ty, -tz, wz, -wy, -wz, wx, wy, -wx)
         ab = np.matmul(self.inertia_inv, self._n, out=self._ab)
-        scale = self._hf_scale
-        if scale[1, 0, 0] != dt:
-            scale[0, 0, 0], scale[1, 0, 0] = -half, dt
-        pair = np.multiply(ab, scale, out=self._hf_pair)
+        if self._hf_dt != dt:
+            self._hf_dt = dt
+            self._hf_scale[:, 0, 0] = (-half, dt)
+        pair = np.multiply(ab, self._hf_scale, out=self._hf_pair)
         pair += _EYE_W  # H = [I - A dt / 2, -B dt / 2]; F's rows w [I + A dt, B dt]
         if self._f6_key != (tx, ty, tz, dt):
             self._f6_key = (tx, ty, tz, dt)
@@ -694,7 +700,7 @@ class RateKalmanFilter:
         ph = self.P @ hm.T
         self.S = hm @ ph
         self.S += self.R  # S = H P- H^T + R
-        self.K, (a, b, c, d, e, f, g, h, i) = self._correct(ph, self.S, self.y)
+        self.K, (a, b, c, d, e, f, g, h, i) = self._correct(ph, self.S, (yx, yy, yz))
         # H K = (S - R) S^-1, so the mean rate z_pred + H K y = z - R S^-1 y and
         # H P+ H^T = H P- H^T - H K H P- H^T = R - R S^-1 R (R diagonal).
         r0, r1, r2 = self.R.item(0), self.R.item(4), self.R.item(8)
@@ -702,7 +708,7 @@ class RateKalmanFilter:
                 zz - r2 * (g * yx + h * yy + i * yz))  # mean rate, first order in x+ - x-
         self.rate = np.array(rate)
         hph = (r0 - r0 * a * r0, r1 - r1 * e * r1, r2 - r2 * i * r2)  # diag(H P+ H^T)
-        self.rate_sigma = np.sqrt(hph)
+        self.rate_sigma = np.array([math.sqrt(v) if v >= 0.0 else math.nan for v in hph])
         self._learn_noise((zx - rate[0], zy - rate[1], zz - rate[2]), hph)
 
     def _initialise(self, z: np.ndarray) -> None:
