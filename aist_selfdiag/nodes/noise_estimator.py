@@ -129,9 +129,9 @@ class NoiseEstimatorNode(SimNode):
         if got is None:
             msg = wire.deserialize(data, 'sensor_msgs/msg/Imu')
             w, q = msg.angular_velocity, msg.orientation
-            got = (from_msg(msg.header.stamp), (q.x, q.y, q.z, q.w,
-                                                 msg.orientation_covariance[0],
-                                                 *[0.0] * 8, w.x, w.y, w.z))
+            got = (from_msg(msg.header.stamp),
+                   (q.x, q.y, q.z, q.w, msg.orientation_covariance[0]) + (0.0,) * 8
+                   + (w.x, w.y, w.z))
         t, v = got
         att = None if v[4] < 0 else np.array(v[0:4])
         self.samples.append((t, np.array(v[13:16]), att))
