@@ -172,18 +172,27 @@ def main() -> int:
                new_noise.RateKalmanFilter(J_NOMINAL, var)]
     rates = [np.zeros((n, 3)) for _ in filters]
     sigmas = [np.zeros((n, 3)) for _ in filters]
+    parts = [np.zeros((n, 2), dtype=np.int64) for _ in filters]  # predict, update (ns)
 
     def filter_step(i: int):
-        kf, rate, sigma = filters[i], rates[i], sigmas[i]
+        kf, rate, sigma, part = filters[i], rates[i], sigmas[i], parts[i]
         z, tau, h, ext = data['z'], data['tau'], data['h'], data['ext']
+        clock = time.perf_counter_ns
 
-        def step(k: int) -> None:
-            rate[k], sigma[k] = kf.step(z[k], 0.1, tau[k], h[k], ext[k])
+        def step(k: int) -> None:  # what kf.step does, its two halves timed
+            t0 = clock()
+            kf.predict(0.1, tau[k], h[k], ext[k])
+            t1 = clock()
+            kf.update(z[k])
+            part[k] = (t1 - t0, clock() - t1)
+            rate[k], sigma[k] = kf.rate, kf.rate_sigma
         return step
 
     t_old, t_new = lockstep([filter_step(0), filter_step(1)], n)
     print(f'{n} samples at 10 Hz, {args.base} (old) against this tree (new)')
     report('filter step', t_old, t_new, skip)
+    report('predict', parts[0][:, 0], parts[1][:, 0], skip)
+    report('update', parts[0][:, 1], parts[1][:, 1], skip)
     scale = np.abs(rates[0]) + sigmas[0]
     print(f'{"":>16}  largest rate difference / (|rate| + sigma): '
           f'{np.max(np.abs(rates[1] - rates[0]) / scale):.2g}')

@@ -296,7 +296,8 @@ class RateKalmanFilter:
         sqrt(diag(H P+ H^T)). Gain K = P- H^T S^-1, S = H P- H^T + R (S^-1 by its
         adjugate), P+ by the Joseph form (I - K H) P- (I - K H)^T + K R K^T, which for a
         symmetric P- is P- + X + X^T, X = K (K S / 2 - P- H^T)^T (computed so: exactly
-        symmetric, no (21, 21) products). With that K, H K = (S - R) S^-1, so the output
+        symmetric, no (21, 21) products; K, K y and K S / 2 - P- H^T in one product
+        P- H^T [S^-1, S^-1 y, S^-1 S / 2 - I]). With that K, H K = (S - R) S^-1, so the output
         is z - R S^-1 y and diag(H P+ H^T) = diag(R - R S^-1 R), R being diagonal.
       - wheel momentum: a momentum input its extrapolation h + tau dt does not explain is
         a new report, z_h = h_int + mu + v_h, v_h ~ N(0, momentum_sigma^2 I), used before
@@ -537,15 +538,19 @@ class RateKalmanFilter:
         (21, 3) and S^-1 (3, 3) as 9 floats."""
         s_inv = a, b, c, d, e, f, g, h, i = _inverse3(s)
         y0, y1, y2 = y
-        k_ky = ph @ np.array(((a, b, c, a * y0 + b * y1 + c * y2),
-                              (d, e, f, d * y0 + e * y1 + f * y2),
-                              (g, h, i, g * y0 + h * y1 + i * y2)))  # [K, K y] = P H^T S^-1 [I, y]
-        k = k_ky[:, :3]  # K = P H^T S^-1
-        self.x += k_ky[:, 3]  # x+ = x- + K y
-        half = k @ s
-        half *= 0.5
-        half -= ph  # K S / 2 - P H^T
-        x_k = k @ half.T
+        (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = s.tolist()
+        # M = [S^-1, S^-1 y, S^-1 S / 2 - I], so P H^T M = [K, K y, K S / 2 - P H^T].
+        m = np.array((
+            (a, b, c, a * y0 + b * y1 + c * y2, 0.5 * (a * s00 + b * s10 + c * s20) - 1.0,
+             0.5 * (a * s01 + b * s11 + c * s21), 0.5 * (a * s02 + b * s12 + c * s22)),
+            (d, e, f, d * y0 + e * y1 + f * y2, 0.5 * (d * s00 + e * s10 + f * s20),
+             0.5 * (d * s01 + e * s11 + f * s21) - 1.0, 0.5 * (d * s02 + e * s12 + f * s22)),
+            (g, h, i, g * y0 + h * y1 + i * y2, 0.5 * (g * s00 + h * s10 + i * s20),
+             0.5 * (g * s01 + h * s11 + i * s21), 0.5 * (g * s02 + h * s12 + i * s22) - 1.0)))
+        k_m = ph @ m
+        k = k_m[:, :3]  # K = P H^T S^-1
+        self.x += k_m[:, 3]  # x+ = x- + K y
+        x_k = k @ k_m[:, 4:].T  # X = K (K S / 2 - P H^T)^T
         self.P += x_k + x_k.T  # + X + X^T = K S K^T - K H P - P H^T K^T
         return k, s_inv
 
