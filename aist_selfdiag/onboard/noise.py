@@ -409,10 +409,9 @@ class RateKalmanFilter:
         formula (11) restarts."""
         self.x = np.zeros(N_STATE)
         self.P = np.diag(self.prior_sigma**2)
-        # The rows of F that are not the identity's, w then mu (``F``), and the variances
-        # of d and f in the last interval's Q (``Q``).
-        # One buffer for H (rows 0-2) and F's rows w, mu (3-8): H and F's rows w are both
-        # [A | B] scaled, plus [I, 0], in one operation.
+        # One buffer for H (rows 0-2) and the rows of F that are not the identity's, w and
+        # mu (3-8, ``F``): H and F's rows w are both [A | B] scaled, plus [I, 0], in one
+        # operation. _q6: the variances of d and f in the last interval's ``Q``.
         self._hf = np.zeros((9, N_STATE))
         self._hf[3:] = np.eye(N_STATE)[_R6]
         self._hf_pair = self._hf[:6].reshape(2, 3, N_STATE)
