@@ -71,8 +71,8 @@ class NoiseEstimatorNode(SimNode):
         self.orbit = orbit_params(p)
         self.gravity_gradient = bool(p['noise.gravity_gradient_model'])
         self.samples: deque = deque()
-        self.torque: dict[int, np.ndarray] = {}
-        self.momentum: dict[int, np.ndarray] = {}  # reported wheel momentum by stamp
+        self.torque: dict[int, tuple[float, ...]] = {}  # wheel command by stamp, N m
+        self.momentum: dict[int, tuple[float, ...]] = {}  # reported momentum by stamp, N m s
         self.apply_ns: list[int] = []  # calibration switches still ahead, in order
         self.plans: list[tuple[int, int]] = []  # (start, end) ns of the plans received
         self.result_ns = int(round(num(p, 'calibrator.result_period_s') * 1e9))
@@ -91,24 +91,25 @@ class NoiseEstimatorNode(SimNode):
         self.pub_rate = self.publisher('/fog/rate_filtered')
         self.pub_noise = self.publisher('/noise/estimate')
         self.send_status('ready', 0, 0)
-        self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque)
-        self.subscribe('/rw/momentum', Vector3Stamped, self.on_momentum)
-        self.subscribe('/fog/imu_calibrated', Imu, self.on_rate)
+        self.subscribe('/rw/torque_cmd', Vector3Stamped, self.on_torque, raw=True)
+        self.subscribe('/rw/momentum', Vector3Stamped, self.on_momentum, raw=True)
+        self.subscribe('/fog/imu_calibrated', Imu, self.on_rate, raw=True)
         self.subscribe('/calibration/result', CalibrationResult, self.on_calibration)
         self.subscribe('/maneuver/plan', ManeuverPlan, self.on_plan)
         self.msg = wire.make('sensor_msgs/msg/Imu')
         self.msg.header.frame_id = 'body'
         self.msg.orientation_covariance[0] = -1.0
         self.msg.linear_acceleration_covariance[0] = -1.0
+        self.plan_now: tuple[int, int] | None = None  # the plan that held the last sample
 
-    def on_torque(self, msg: Vector3Stamped) -> None:
-        v = msg.vector
-        self.torque[from_msg(msg.header.stamp)] = np.array((v.x, v.y, v.z))
+    def on_torque(self, data: bytes) -> None:
+        t, v = _vector3_stamped(data)
+        self.torque[t] = v
         self.process()
 
-    def on_momentum(self, msg: Vector3Stamped) -> None:
-        v = msg.vector
-        self.momentum[from_msg(msg.header.stamp)] = np.array((v.x, v.y, v.z))
+    def on_momentum(self, data: bytes) -> None:
+        t, v = _vector3_stamped(data)
+        self.momentum[t] = v
         self.process()
 
     def on_calibration(self, msg: CalibrationResult) -> None:
@@ -121,11 +122,19 @@ class NoiseEstimatorNode(SimNode):
                                         np.asarray(msg.axes_body, dtype=float).reshape(3, 3)))
             self.process()
 
-    def on_rate(self, msg: Imu) -> None:
-        w = msg.angular_velocity
-        q = msg.orientation
-        att = None if msg.orientation_covariance[0] < 0 else np.array((q.x, q.y, q.z, q.w))
-        self.samples.append((from_msg(msg.header.stamp), np.array((w.x, w.y, w.z)), att))
+    def on_rate(self, data: bytes) -> None:
+        """A calibrated rate (Imu CDR bytes): its orientation is the attitude estimate
+        unless its covariance's first entry is negative (none yet)."""
+        got = wire.stamped_floats(data, wire.IMU_TO_ANGULAR_VELOCITY)
+        if got is None:
+            msg = wire.deserialize(data, 'sensor_msgs/msg/Imu')
+            w, q = msg.angular_velocity, msg.orientation
+            got = (from_msg(msg.header.stamp),
+                   (q.x, q.y, q.z, q.w, msg.orientation_covariance[0]) + (0.0,) * 8
+                   + (w.x, w.y, w.z))
+        t, v = got
+        att = None if v[4] < 0 else np.array(v[0:4])
+        self.samples.append((t, np.array(v[13:16]), att))
         self.process()
 
     def on_plan(self, msg: ManeuverPlan) -> None:
@@ -139,7 +148,14 @@ class NoiseEstimatorNode(SimNode):
 
     def planned(self, t: int) -> bool:
         """Whether the plan of the phase holding the sample (t - dt, t] has arrived."""
-        return any(t0 < t <= t1 for t0, t1 in self.plans)
+        now = self.plan_now
+        if now is not None and now[0] < t <= now[1]:
+            return True
+        for t0, t1 in self.plans:
+            if t0 < t <= t1:
+                self.plan_now = (t0, t1)
+                return True
+        return False
 
     def on_command(self, cmd: SimCommand) -> None:
         t = int(round(cmd.t_end * 1e9))
@@ -166,7 +182,9 @@ class NoiseEstimatorNode(SimNode):
             t_switch = self.apply_ns.pop(0)
             self.switch_calibration(t_switch, self.applied.pop(t_switch))
         tau = self.torque[t_c]
-        h = self.momentum[t_c] + tau * ((t - self.timing.step_ns - t_c) * 1e-9)
+        s = (t - self.timing.step_ns - t_c) * 1e-9
+        (m0, m1, m2), (a0, a1, a2) = self.momentum[t_c], tau
+        h = (m0 + a0 * s, m1 + a1 * s, m2 + a2 * s)  # the report extrapolated to t - dt
         external = None
         if self.gravity_gradient and att is not None:
             external = gravity_gradient_model(self.inertia, att, self.orbit,
@@ -174,8 +192,10 @@ class NoiseEstimatorNode(SimNode):
         rate, sigma = self.filter.step(z, self.dt, tau, h, external)
         m = self.msg
         m.header.stamp = wire.stamp(t)
-        m.angular_velocity = wire.vector3(rate)
-        m.angular_velocity_covariance = np.diag(sigma ** 2).reshape(-1)
+        m.angular_velocity = wire.vector3(rate.tolist())
+        sx, sy, sz = sigma.tolist()
+        m.angular_velocity_covariance = np.array(
+            (sx * sx, 0.0, 0.0, 0.0, sy * sy, 0.0, 0.0, 0.0, sz * sz))  # diag(sigma^2)
         self.pub_rate(m)
         self.done_ns = t
         ctrl = self.timing.control_ns
@@ -231,6 +251,16 @@ class NoiseEstimatorNode(SimNode):
             variance_rad2_s2=np.asarray(var, float),
             sigma_rad_s=np.sqrt(np.asarray(var, float))))
 
+
+
+def _vector3_stamped(data: bytes) -> tuple[int, tuple[float, float, float]]:
+    """(stamp ns, vector) of Vector3Stamped CDR bytes."""
+    got = wire.stamped_floats(data, wire.VECTOR3_STAMPED)
+    if got is not None:
+        return got
+    msg = wire.deserialize(data, 'geometry_msgs/msg/Vector3Stamped')
+    v = msg.vector
+    return from_msg(msg.header.stamp), (v.x, v.y, v.z)
 
 
 def main() -> None:
