@@ -38,6 +38,11 @@ class CircularOrbit:
         u = self.arg_lat0 + self.mean_motion * t
         return math.cos(u) * self._p + math.sin(u) * self._q
 
+    def plane_axes(self) -> tuple[float, ...]:
+        """(p_x, p_y, p_z, q_x, q_y, q_z): the in-plane unit vectors towards the ascending
+        node and 90 deg ahead, so unit_position_eci(t) = cos(u) p + sin(u) q."""
+        return tuple(self._p.tolist() + self._q.tolist())
+
     def position_eci(self, t: float) -> np.ndarray:
         """Position in ECI at time t (s), m."""
         return self.radius * self.unit_position_eci(t)

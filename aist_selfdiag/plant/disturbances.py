@@ -51,6 +51,8 @@ class Disturbances:
         self._t0 = float(table.t_s[0])
         self._step = float(table.t_s[1] - table.t_s[0])
         self._last = len(table.t_s) - 2
+        self._rows_f = [tuple(r) for r in self._rows.tolist()]
+        self._m_f, self._c_f = tuple(self._m.tolist()), tuple(self._c.tolist())
 
     def _environment_body(self, t: float, q: np.ndarray) -> tuple[np.ndarray, ...]:
         """(B, v_air, sun) in the body frame and (rho, lit) at t, q."""
@@ -71,10 +73,35 @@ class Disturbances:
                 'solar_pressure': np.cross(self._c, f_srp)}
 
     def torque_body(self, t: float, q: np.ndarray) -> np.ndarray:
-        """The total disturbance torque (3,), N m, body frame."""
-        b, v, s, rho, lit = self._environment_body(t, q)
-        f = (self._kd * rho * math.sqrt(float(v @ v))) * v - (self._ks * lit) * s
-        m, c = self._m, self._c
-        return np.array([m[1] * b[2] - m[2] * b[1] + c[1] * f[2] - c[2] * f[1],
-                         m[2] * b[0] - m[0] * b[2] + c[2] * f[0] - c[0] * f[2],
-                         m[0] * b[1] - m[1] * b[0] + c[0] * f[1] - c[1] * f[0]])
+        """The total disturbance torque (3,), N m, body frame.
+
+        On plain floats (once per dynamics step): the same interpolation, rotation and
+        products as _environment_body and components, without small numpy arrays.
+        """
+        x = (t - self._t0) / self._step
+        k = min(max(int(x), 0), self._last)
+        f = x - k
+        r0, r1 = self._rows_f[k], self._rows_f[k + 1]
+        (b0, b1, b2, rho, v0, v1, v2, s0, s1, s2, lit) = (a + f * (b - a) for a, b in zip(r0, r1))
+        qx, qy, qz, qw = q.tolist()
+        g = 2.0 / (qx * qx + qy * qy + qz * qz + qw * qw)
+        xx, yy, zz = g * qx * qx, g * qy * qy, g * qz * qz
+        xy, xz, yz = g * qx * qy, g * qx * qz, g * qy * qz
+        wx, wy, wz = g * qw * qx, g * qw * qy, g * qw * qz
+        m00, m01, m02 = 1.0 - yy - zz, xy + wz, xz - wy
+        m10, m11, m12 = xy - wz, 1.0 - xx - zz, yz + wx
+        m20, m21, m22 = xz + wy, yz - wx, 1.0 - xx - yy
+        bx, by, bz = (m00 * b0 + m01 * b1 + m02 * b2, m10 * b0 + m11 * b1 + m12 * b2,
+                      m20 * b0 + m21 * b1 + m22 * b2)
+        vx, vy, vz = (m00 * v0 + m01 * v1 + m02 * v2, m10 * v0 + m11 * v1 + m12 * v2,
+                      m20 * v0 + m21 * v1 + m22 * v2)
+        sx, sy, sz = (m00 * s0 + m01 * s1 + m02 * s2, m10 * s0 + m11 * s1 + m12 * s2,
+                      m20 * s0 + m21 * s1 + m22 * s2)
+        kd = self._kd * rho * math.sqrt(vx * vx + vy * vy + vz * vz)
+        ks = self._ks * lit
+        fx, fy, fz = kd * vx - ks * sx, kd * vy - ks * sy, kd * vz - ks * sz
+        m0, m1, m2 = self._m_f
+        c0, c1, c2 = self._c_f
+        return np.array([m1 * bz - m2 * by + c1 * fz - c2 * fy,
+                         m2 * bx - m0 * bz + c2 * fx - c0 * fz,
+                         m0 * by - m1 * bx + c0 * fy - c1 * fx])

@@ -10,6 +10,7 @@ report (tachometers) carries white noise and is quantised.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,12 +39,25 @@ class WheelModel:
         self._c = np.asarray(params.friction_coulomb_nm, dtype=float)
         self._v = np.asarray(params.friction_viscous_nm_per_nms, dtype=float)
         self._friction = bool(np.any(self._c) or np.any(self._v))
+        n = max(self._scale.size, self._c.size, self._v.size)
+        self._scale_f, self._c_f, self._v_f = (np.broadcast_to(a, (n,)).tolist()
+                                               for a in (self._scale, self._c, self._v))
 
     def applied_torque(self, torque_cmd: np.ndarray, h: np.ndarray) -> np.ndarray:
         """Torque (N,) actually applied to the wheels for a command, at wheel momentum h."""
         tau = self._scale * np.asarray(torque_cmd, dtype=float)
         if self._friction:
             tau = tau - (self._c * np.tanh(h / COULOMB_SMOOTHING_NMS) + self._v * h)
+        return tau
+
+    def applied_torque_floats(self, torque_cmd: list[float], h: list[float]) -> list[float]:
+        """applied_torque on plain floats (N m per wheel, h in N m s), for the per-step path."""
+        if len(torque_cmd) != len(self._scale_f):  # per-wheel errors given as one value
+            return self.applied_torque(np.array(torque_cmd), np.array(h)).tolist()
+        tau = [s * c for s, c in zip(self._scale_f, torque_cmd)]
+        if self._friction:
+            return [t - (c * math.tanh(x / COULOMB_SMOOTHING_NMS) + v * x)
+                    for t, c, v, x in zip(tau, self._c_f, self._v_f, h)]
         return tau
 
     def reported_momentum(self, h: np.ndarray) -> np.ndarray:
