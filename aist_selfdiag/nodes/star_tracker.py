@@ -16,10 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 from geometry_msgs.msg import QuaternionStamped
-from scipy.spatial.transform import Rotation
 
 from aist_selfdiag.plant.faults import PARAM, StarTrackerFaults, from_param
-from aist_selfdiag.plant.star_tracker import StarTrackerModel, exposure_attitude
+from aist_selfdiag.plant.star_tracker import StarTrackerModel, rate_and_exposure
 from aist_selfdiag.plant.truth import star_tracker_truth
 from aist_selfdiag.runtime import wire
 from aist_selfdiag.runtime.config import RandomStream, Timing, seed_sequence
@@ -42,21 +41,16 @@ class StarTrackerNode(SimNode):
         self.faults = StarTrackerFaults(from_param(self.params.get(PARAM)))
         self.pub = self.publisher('/star_tracker/attitude')
         self.subscribe('/truth/attitude', QuaternionStamped, self.on_attitude)
-        self.prev: np.ndarray | None = None
+        self.prev: tuple[float, ...] | None = None
         self.msg = wire.make('geometry_msgs/msg/QuaternionStamped')
         self.msg.header.frame_id = 'eci'
 
     def on_attitude(self, truth: QuaternionStamped) -> None:
         q = truth.quaternion
-        q_true = np.array((q.x, q.y, q.z, q.w))
+        q_true = (q.x, q.y, q.z, q.w)
         prev, self.prev = self.prev, q_true
-        if prev is None:
-            omega = np.zeros(3)
-        else:
-            omega = (Rotation.from_quat(prev).inv() * Rotation.from_quat(q_true)).as_rotvec()
-            omega /= self.timing.st_ns / 1e9
-        q_exposure = exposure_attitude(prev, q_true, self.timing.st_ns / 1e9,
-                                       self.model.params.latency_s)
+        omega, q_exposure = rate_and_exposure(prev, q_true, self.timing.st_ns / 1e9,
+                                              self.model.params.latency_s)
         meas = self.model.measure(q_exposure, omega)
         t = from_msg(truth.header.stamp)
         if self.faults.dropout(t):

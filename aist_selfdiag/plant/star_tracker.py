@@ -11,9 +11,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from aist_selfdiag.common.geometry import boresight_frame
+from aist_selfdiag.common.quaternion import qconj, qexp, qlog, qmul
 from aist_selfdiag.common.units import ARCSEC
 
 
@@ -32,8 +32,28 @@ class StarTrackerParams:
 
 
 
+def _unit(q) -> tuple[float, float, float, float]:
+    """q / |q| as floats (what Rotation.from_quat does to its input)."""
+    x, y, z, w = (float(c) for c in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return x / n, y / n, z / n, w / n
+
+
+def _canonical(q: list[float]) -> list[float]:
+    """The sign of q with w >= 0 (if w = 0, the first non-zero of x, y, z positive), as
+    Rotation.as_quat(canonical=True)."""
+    x, y, z, w = q
+    if w < 0.0 or (w == 0.0 and (x < 0.0 or (x == 0.0 and (y < 0.0 or (y == 0.0 and z < 0.0))))):
+        return [-x, -y, -z, -w]
+    return q
+
+
 class StarTrackerModel:
-    """Measured attitude q_true (x) dq, dq = exp(noise rotation vector in the body frame)."""
+    """Measured attitude q_true (x) dq, dq = exp(noise rotation vector in the body frame).
+
+    Quaternion arithmetic on plain floats (common.quaternion), the same as scipy's
+    Rotation products to rounding.
+    """
 
     def __init__(self, params: StarTrackerParams, rng: np.random.Generator) -> None:
         self.params = params
@@ -41,21 +61,46 @@ class StarTrackerModel:
         sig = np.array([params.sigma_cross_rad, params.sigma_cross_rad, params.sigma_about_rad])
         # Maps 3 standard normals to the body-frame noise rotation vector (rad).
         self._noise_map = boresight_frame(params.boresight_body).T * sig
+        self._map = tuple(self._noise_map.ravel().tolist())
 
-    def measure(self, q_true: np.ndarray, omega_body: np.ndarray) -> np.ndarray | None:
+    def measure(self, q_true, omega_body) -> np.ndarray | None:
         """Measured quaternion (x, y, z, w), w >= 0; None when |omega| > max rate (rad/s).
 
-        Three normals are drawn on every call, also when returning None, so the random
-        stream does not depend on the motion.
+        q_true (x, y, z, w) and omega_body (3,) are any float sequences. Three normals are
+        drawn on every call, also when returning None, so the random stream does not depend
+        on the motion.
         """
-        z = self.rng.standard_normal(3)
-        rate = float(np.linalg.norm(omega_body))
-        if rate > self.params.max_rate_rad_s:
+        z0, z1, z2 = self.rng.standard_normal(3).tolist()
+        ox, oy, oz = (float(c) for c in omega_body)
+        rate = math.sqrt(ox * ox + oy * oy + oz * oz)
+        p = self.params
+        if rate > p.max_rate_rad_s:
             return None
-        w_c = self.params.noise_rate_scale_rad_s
+        w_c = p.noise_rate_scale_rad_s
         grow = math.sqrt(1.0 + (rate / w_c) ** 2) if w_c > 0.0 else 1.0
-        dq = Rotation.from_rotvec(self._noise_map @ z * grow)
-        return (Rotation.from_quat(q_true) * dq).as_quat(canonical=True)
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = self._map
+        dq = qexp((m00 * z0 + m01 * z1 + m02 * z2) * grow,
+                  (m10 * z0 + m11 * z1 + m12 * z2) * grow,
+                  (m20 * z0 + m21 * z1 + m22 * z2) * grow)
+        return np.array(_canonical(list(_unit(qmul(_unit(q_true), dq)))))
+
+
+def rate_and_exposure(q_prev, q_now, period_s: float, latency_s: float
+                      ) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+    """(body rate rad/s, exposure attitude) from the last two true attitudes (x, y, z, w).
+
+    The rate is the rotation vector from q_prev to q_now over period_s (zero without
+    q_prev); the exposure attitude is exposure_attitude's, as floats.
+    """
+    if q_prev is None:
+        return (0.0, 0.0, 0.0), tuple(float(c) for c in q_now)
+    prev = _unit(q_prev)
+    rx, ry, rz = qlog(_unit(qmul(qconj(prev), _unit(q_now))))
+    rate = (rx / period_s, ry / period_s, rz / period_s)
+    if latency_s <= 0.0:
+        return rate, tuple(float(c) for c in q_now)
+    f = 1.0 - latency_s / period_s
+    return rate, _unit(qmul(prev, qexp(rx * f, ry * f, rz * f)))
 
 
 def exposure_attitude(q_prev: np.ndarray | None, q_now: np.ndarray, period_s: float,
@@ -64,6 +109,4 @@ def exposure_attitude(q_prev: np.ndarray | None, q_now: np.ndarray, period_s: fl
     q_prev (period_s before q_now) to q_now; q_now itself without an earlier attitude."""
     if q_prev is None or latency_s <= 0.0:
         return np.asarray(q_now, dtype=float)
-    r_prev = Rotation.from_quat(q_prev)
-    step = (r_prev.inv() * Rotation.from_quat(q_now)).as_rotvec()
-    return (r_prev * Rotation.from_rotvec(step * (1.0 - latency_s / period_s))).as_quat()
+    return np.array(rate_and_exposure(q_prev, q_now, period_s, latency_s)[1])
