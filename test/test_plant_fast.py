@@ -17,17 +17,19 @@ products on the same random draws, drawn in the same order), so 1e-12 there is ~
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.common.geometry import boresight_frame
+from aist_selfdiag.common.geometry import boresight_frame, sensitive_axes
 from aist_selfdiag.common.orbit import CircularOrbit
 from aist_selfdiag.plant.disturbances import SOLAR_PRESSURE_N_M2, DisturbanceParams, Disturbances
 from aist_selfdiag.plant.dynamics import DisturbanceFn, SpacecraftDynamics, SpacecraftParams
 from aist_selfdiag.plant.environment import EnvironmentTable
+from aist_selfdiag.plant.fog import FogModel, FogParams, datasheet_defaults, measurement_matrix
 from aist_selfdiag.plant.star_tracker import (
     StarTrackerModel,
     StarTrackerParams,
@@ -323,6 +325,52 @@ def old_exposure_attitude(q_prev: np.ndarray | None, q_now: np.ndarray, period_s
     return (r_prev * Rotation.from_rotvec(step * (1.0 - latency_s / period_s))).as_quat()
 
 
+# plant/fog.py
+
+class OldFogModel:
+    """Sampled FOG triad; each call draws 6 normals (3 bias drive, 3 white noise) in order.
+
+    The Gauss-Markov bias starts from its stationary distribution (3 normals drawn at
+    construction) and is propagated exactly as an AR(1) process per sample. white_noise
+    holds the last sample's white-noise part (rad/s), which a noise-increase fault scales.
+    """
+
+    def __init__(self, params: FogParams, rng: np.random.Generator) -> None:
+        self.params = params
+        self.rng = rng
+        self.matrix = measurement_matrix(params)
+        self._axes = sensitive_axes(params.nominal_axes, params.misalignment_rad)
+        self._asym = np.asarray(params.asymmetric_scale_factor, dtype=float) * np.ones(3)
+        self._asym_on = bool(np.any(self._asym))
+        self._bias_const = np.asarray(params.bias_rad_s, dtype=float).copy()
+        self._sigma_gm = np.asarray(params.bias_instability_rad_s, dtype=float) * np.ones(3)
+        self._tau = float(params.bias_correlation_time_s)
+        self._arw = np.asarray(params.arw_rad_rt_s, dtype=float) * np.ones(3)
+        z0 = rng.standard_normal(3)
+        self._gm_on = self._tau > 0.0 and bool(np.any(self._sigma_gm > 0.0))
+        self._bias_gm = self._sigma_gm * z0 if self._gm_on else np.zeros(3)
+        self.white_noise = np.zeros(3)
+
+    @property
+    def bias_now(self) -> np.ndarray:
+        """Current total bias b_i(t) (constant + Gauss-Markov), rad/s."""
+        return self._bias_const + self._bias_gm
+
+    def sample(self, mean_omega_body: np.ndarray, dt: float) -> np.ndarray:
+        """Readings (3,) in rad/s for the body mean rate over the last dt seconds."""
+        z = self.rng.standard_normal(6)
+        if self._gm_on:
+            phi = math.exp(-dt / self._tau)
+            drive = self._sigma_gm * math.sqrt(1.0 - phi * phi)
+            self._bias_gm = phi * self._bias_gm + drive * z[:3]
+        noise = self._arw * z[3:] / math.sqrt(dt)
+        self.white_noise = noise
+        y = self.matrix @ mean_omega_body + self._bias_const + self._bias_gm + noise
+        if self._asym_on:
+            y = y + self._asym * np.abs(self._axes @ mean_omega_body)
+        return y
+
+
 # nodes/star_tracker.py, StarTrackerNode.on_attitude: the rate from the last two attitudes
 def old_node_rate(prev: np.ndarray | None, q_true: np.ndarray, period_s: float) -> np.ndarray:
     if prev is None:
@@ -524,3 +572,21 @@ def test_exposure_attitude_matches_the_reference():
         assert min(np.abs(got - want).max(), np.abs(got + want).max()) < TOL
     np.testing.assert_array_equal(exposure_attitude(None, q_now, 0.2, 0.04), q_now)
     np.testing.assert_array_equal(exposure_attitude(q_prev, q_now, 0.2, 0.0), q_now)
+
+
+@pytest.mark.parametrize('gauss_markov', [True, False])
+def test_fog_samples_match_the_reference(gauss_markov):
+    p = dataclasses.replace(datasheet_defaults(),
+                            asymmetric_scale_factor=np.array([5e-5, -4e-5, 6e-5]),
+                            bias_correlation_time_s=3600.0 if gauss_markov else 0.0)
+    old, new = OldFogModel(p, np.random.default_rng(17)), FogModel(p, np.random.default_rng(17))
+    rng = np.random.default_rng(18)
+    for k in range(3000):
+        w = rng.normal(0.0, 0.02, 3)  # rad/s, both senses on every axis
+        dt = 0.1 if k < 2000 else 0.05  # the interval may change
+        want = old.sample(w, dt)
+        got = new.sample(tuple(w.tolist()), dt)
+        scale = float(np.abs(w).max()) + float(np.abs(old.bias_now).max())
+        assert np.abs(got - want).max() < TOL * scale
+        assert np.abs(new.bias_now - old.bias_now).max() < TOL * scale
+        assert np.abs(new.white_noise - old.white_noise).max() < TOL * scale

@@ -44,7 +44,7 @@ class FogNode(SimNode):
 
     def on_rate(self, truth: Vector3Stamped) -> None:
         v = truth.vector
-        reading = self.model.sample(np.array((v.x, v.y, v.z)), self.dt)
+        reading = self.model.sample((v.x, v.y, v.z), self.dt)
         t = from_msg(truth.header.stamp)
         if self.faults:
             reading = self.faults.apply(t, reading, self.model.white_noise)

@@ -71,25 +71,60 @@ class FogModel:
         self._gm_on = self._tau > 0.0 and bool(np.any(self._sigma_gm > 0.0))
         self._bias_gm = self._sigma_gm * z0 if self._gm_on else np.zeros(3)
         self.white_noise = np.zeros(3)
+        # Floats for sample(): G and E row-major, the constant bias, ARW, asymmetry.
+        self._matrix_f = tuple(self.matrix.ravel().tolist())
+        self._axes_f = tuple(self._axes.ravel().tolist())
+        self._const_f = tuple(self._bias_const.tolist())
+        self._arw_f = tuple(self._arw.tolist())
+        self._asym_f = tuple(self._asym.tolist())
+        self._gm_f = tuple(self._bias_gm.tolist())
+        self._dt = -1.0
 
     @property
     def bias_now(self) -> np.ndarray:
         """Current total bias b_i(t) (constant + Gauss-Markov), rad/s."""
         return self._bias_const + self._bias_gm
 
-    def sample(self, mean_omega_body: np.ndarray, dt: float) -> np.ndarray:
-        """Readings (3,) in rad/s for the body mean rate over the last dt seconds."""
-        z = self.rng.standard_normal(6)
+    def sample(self, mean_omega_body, dt: float) -> np.ndarray:
+        """Readings (3,) in rad/s for the body mean rate (any 3 floats) over the last dt s.
+
+        On plain floats (the same operations per channel as the matrix form G w + b + n).
+        """
+        z0, z1, z2, z3, z4, z5 = self.rng.standard_normal(6).tolist()
+        wx, wy, wz = (float(c) for c in mean_omega_body)
+        if dt != self._dt:
+            self._set_dt(dt)
+        g0, g1, g2 = self._gm_f
+        if self._gm_on:
+            p, (d0, d1, d2) = self._phi, self._drive
+            g0, g1, g2 = p * g0 + d0 * z0, p * g1 + d1 * z1, p * g2 + d2 * z2
+            self._gm_f = (g0, g1, g2)
+            self._bias_gm = np.array(self._gm_f)
+        s = self._sqrt_dt
+        a0, a1, a2 = self._arw_f
+        n0, n1, n2 = a0 * z3 / s, a1 * z4 / s, a2 * z5 / s
+        self.white_noise = np.array((n0, n1, n2))
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = self._matrix_f
+        c0, c1, c2 = self._const_f
+        y0 = m00 * wx + m01 * wy + m02 * wz + c0 + g0 + n0
+        y1 = m10 * wx + m11 * wy + m12 * wz + c1 + g1 + n1
+        y2 = m20 * wx + m21 * wy + m22 * wz + c2 + g2 + n2
+        if self._asym_on:
+            e00, e01, e02, e10, e11, e12, e20, e21, e22 = self._axes_f
+            s0, s1, s2 = self._asym_f
+            y0 = y0 + s0 * abs(e00 * wx + e01 * wy + e02 * wz)
+            y1 = y1 + s1 * abs(e10 * wx + e11 * wy + e12 * wz)
+            y2 = y2 + s2 * abs(e20 * wx + e21 * wy + e22 * wz)
+        return np.array((y0, y1, y2))
+
+    def _set_dt(self, dt: float) -> None:
+        """The AR(1) factor, its drive and sqrt(dt) for a sample interval dt (s)."""
+        self._dt = dt
+        self._sqrt_dt = math.sqrt(dt)
         if self._gm_on:
             phi = math.exp(-dt / self._tau)
-            drive = self._sigma_gm * math.sqrt(1.0 - phi * phi)
-            self._bias_gm = phi * self._bias_gm + drive * z[:3]
-        noise = self._arw * z[3:] / math.sqrt(dt)
-        self.white_noise = noise
-        y = self.matrix @ mean_omega_body + self._bias_const + self._bias_gm + noise
-        if self._asym_on:
-            y = y + self._asym * np.abs(self._axes @ mean_omega_body)
-        return y
+            self._phi = phi
+            self._drive = tuple((self._sigma_gm * math.sqrt(1.0 - phi * phi)).tolist())
 
 
 def datasheet_defaults() -> FogParams:
