@@ -132,13 +132,18 @@ class DynamicsNode(SimNode):
                 self.report_progress('running')
 
     def publish_truth(self, mean_rate: np.ndarray) -> None:
-        stamp = wire.stamp(self.t_ns)
-        self._rate.header.stamp = stamp
-        self._rate.vector = wire.vector3(mean_rate)
+        # The messages are serialised when published, so their fields are set in place.
+        sec, nanosec = divmod(self.t_ns, 1_000_000_000)
+        stamp = self._rate.header.stamp
+        stamp.sec, stamp.nanosec = sec, nanosec
+        v = self._rate.vector
+        v.x, v.y, v.z = mean_rate.tolist()
         self.pub_rate(self._rate)
         if self.t_ns % self.timing.st_ns == 0:
-            self._att.header.stamp = stamp
-            self._att.quaternion = wire.quaternion(self.sim.q)
+            stamp = self._att.header.stamp
+            stamp.sec, stamp.nanosec = sec, nanosec
+            q = self._att.quaternion
+            q.x, q.y, q.z, q.w = self.sim.q.tolist()
             self.pub_att(self._att)
 
     def publish_period_end(self) -> None:

@@ -48,8 +48,11 @@ class FogNode(SimNode):
         t = from_msg(truth.header.stamp)
         if self.faults:
             reading = self.faults.apply(t, reading, self.model.white_noise)
-        self.msg.header.stamp = wire.stamp(t)
-        self.msg.angular_velocity = wire.vector3(reading)
+        # The message is serialised when published, so its fields are set in place.
+        stamp = self.msg.header.stamp
+        stamp.sec, stamp.nanosec = divmod(t, 1_000_000_000)
+        v = self.msg.angular_velocity
+        v.x, v.y, v.z = reading.tolist()
         self.pub(self.msg)
 
 

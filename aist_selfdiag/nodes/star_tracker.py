@@ -55,8 +55,11 @@ class StarTrackerNode(SimNode):
         t = from_msg(truth.header.stamp)
         if self.faults.dropout(t):
             meas = None
-        self.msg.header.stamp = wire.stamp(t)
-        self.msg.quaternion = wire.quaternion(NO_SOLUTION if meas is None else meas)
+        # The message is serialised when published, so its fields are set in place.
+        stamp = self.msg.header.stamp
+        stamp.sec, stamp.nanosec = divmod(t, 1_000_000_000)
+        out = self.msg.quaternion
+        out.x, out.y, out.z, out.w = NO_SOLUTION if meas is None else meas.tolist()
         self.pub(self.msg)
 
 
