@@ -178,14 +178,19 @@ class SpacecraftDynamics:
                 i20 * tx + i21 * ty + i22 * tz)
 
     def _limit_floats(self, cmd: list[float], h: list[float], dt: float) -> list[float]:
-        """limit_wheel_torque on floats (the same clips, in the same order)."""
+        """limit_wheel_torque on floats: the same clips (np.clip(x, lo, hi) is
+        min(max(x, lo), hi)), in the same order, written as comparisons."""
         p = self.params
         lim_t, lim = p.wheel_torque_limit, p.wheel_momentum_limit
-        tau = [min(max(c, -lim_t), lim_t) for c in cmd]
+        tau = [-lim_t if c < -lim_t else (lim_t if c > lim_t else c) for c in cmd]
         if self.wheels is not None:
             tau = self.wheels.applied_torque_floats(tau, h)
-        return [min(max(ti, min((-lim - hi) / dt, 0.0)), max((lim - hi) / dt, 0.0))
-                for ti, hi in zip(tau, h)]
+        out = []
+        for ti, hi in zip(tau, h):
+            top, bottom = (lim - hi) / dt, (-lim - hi) / dt
+            top, bottom = (top if top > 0.0 else 0.0), (bottom if bottom < 0.0 else 0.0)
+            out.append(bottom if ti < bottom else (top if ti > top else ti))
+        return out
 
     def _body(self, v: list[float]) -> tuple[float, float, float]:
         """A v (3,) for wheel values v (N,): the wheel axes' columns summed, floats."""
