@@ -590,3 +590,12 @@ def test_fog_samples_match_the_reference(gauss_markov):
         assert np.abs(got - want).max() < TOL * scale
         assert np.abs(new.bias_now - old.bias_now).max() < TOL * scale
         assert np.abs(new.white_noise - old.white_noise).max() < TOL * scale
+
+
+def test_dynamics_step_takes_one_torque_per_wheel_or_one_for_all():
+    old, new = make_pair(CASES['tumble_four_wheels'])
+    want = old.step(0.1, 0.05)  # numpy broadcasts one torque to every wheel
+    assert np.abs(new.step(0.1, 0.05) - want).max() < TOL * np.abs(want).max()
+    np.testing.assert_array_equal(new.h, old.h)
+    with pytest.raises(ValueError):
+        new.step(0.1, np.zeros(3))  # four wheels

@@ -53,6 +53,10 @@ class SpacecraftDynamics:
     optional ``disturbance`` function (held over each step). With ``wheels``
     (plant.wheels.WheelModel) the limited command is applied with the wheels' scale error
     and friction.
+
+    step evaluates the derivatives on plain floats (_rates); external_torque_body and
+    limit_wheel_torque give the same torques with numpy, for checks and tools (step does
+    not call them, so overriding them does not change the motion).
     """
 
     def __init__(
@@ -206,7 +210,11 @@ class SpacecraftDynamics:
         it is what an integrating gyro measures over the step. The RK4 stages run on plain
         floats (_rates); the state attributes stay numpy arrays.
         """
-        cmd = np.asarray(wheel_torque_cmd, dtype=float).tolist()
+        cmd = np.asarray(wheel_torque_cmd, dtype=float).reshape(-1).tolist()
+        if len(cmd) != self.n_wheels:
+            if len(cmd) != 1:
+                raise ValueError(f'{len(cmd)} wheel torques for {self.n_wheels} wheels')
+            cmd = cmd * self.n_wheels  # one value for every wheel, as numpy broadcasts it
         h = self.h.tolist()
         tau = self._limit_floats(cmd, h, dt)
         self.applied_wheel_torque = np.array(tau)
