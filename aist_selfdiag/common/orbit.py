@@ -46,6 +46,11 @@ class CircularOrbit:
         (p0, p1, p2), (q0, q1, q2) = self._p_floats, self._q_floats
         return c * p0 + s * q0, c * p1 + s * q1, c * p2 + s * q2
 
+    def plane_axes(self) -> tuple[float, ...]:
+        """(p_x, p_y, p_z, q_x, q_y, q_z): the in-plane unit vectors towards the ascending
+        node and 90 deg ahead, so unit_position_eci(t) = cos(u) p + sin(u) q."""
+        return tuple(self._p.tolist() + self._q.tolist())
+
     def position_eci(self, t: float) -> np.ndarray:
         """Position in ECI at time t (s), m."""
         return self.radius * self.unit_position_eci(t)

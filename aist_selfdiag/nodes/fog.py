@@ -44,12 +44,15 @@ class FogNode(SimNode):
 
     def on_rate(self, truth: Vector3Stamped) -> None:
         v = truth.vector
-        reading = self.model.sample(np.array((v.x, v.y, v.z)), self.dt)
+        reading = self.model.sample((v.x, v.y, v.z), self.dt)
         t = from_msg(truth.header.stamp)
         if self.faults:
             reading = self.faults.apply(t, reading, self.model.white_noise)
-        self.msg.header.stamp = wire.stamp(t)
-        self.msg.angular_velocity = wire.vector3(reading)
+        # The message is serialised when published, so its fields are set in place.
+        stamp = self.msg.header.stamp
+        stamp.sec, stamp.nanosec = divmod(t, 1_000_000_000)
+        v = self.msg.angular_velocity
+        v.x, v.y, v.z = reading.tolist()
         self.pub(self.msg)
 
 
