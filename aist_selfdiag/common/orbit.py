@@ -49,7 +49,7 @@ class CircularOrbit:
     def plane_axes(self) -> tuple[float, ...]:
         """(p_x, p_y, p_z, q_x, q_y, q_z): the in-plane unit vectors towards the ascending
         node and 90 deg ahead, so unit_position_eci(t) = cos(u) p + sin(u) q."""
-        return tuple(self._p.tolist() + self._q.tolist())
+        return self._p_floats + self._q_floats
 
     def position_eci(self, t: float) -> np.ndarray:
         """Position in ECI at time t (s), m."""
