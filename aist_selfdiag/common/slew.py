@@ -13,6 +13,8 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from aist_selfdiag.common.quaternion import qexp, qmul
+
 
 def rotation_to(q_from: np.ndarray, q_to: np.ndarray) -> tuple[np.ndarray, float]:
     """Eigenaxis (unit, body frame of q_from) and angle in [0, pi] (rad) taking q_from to q_to.
@@ -51,6 +53,8 @@ class SlewProfile:
         self.t_start = float(t_start)
         self._r_start = Rotation.from_quat(q_start)
         self.q_start = self._r_start.as_quat()
+        self._q_start = self.q_start.tolist()  # for the per-call path (_at)
+        self._axis = self.axis.tolist()
         self._sign = 1.0 if self.angle >= 0.0 else -1.0
         mag = abs(self.angle)
         if mag == 0.0:
@@ -113,5 +117,7 @@ class SlewProfile:
             return self.q_end.copy(), zero, zero.copy()
         theta, rate, accel = self._profile(t - self.t_start)
         s = self._sign
-        q = (self._r_start * Rotation.from_rotvec(self.axis * (s * theta))).as_quat()
+        ax, ay, az = self._axis
+        st = s * theta
+        q = np.array(qmul(self._q_start, qexp(ax * st, ay * st, az * st)))
         return q, self.axis * (s * rate), self.axis * (s * accel)

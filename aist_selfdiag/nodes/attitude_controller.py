@@ -23,13 +23,14 @@ star-tracker rate about that axis from the sample that decided the fault on.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
 from geometry_msgs.msg import QuaternionStamped, Vector3Stamped
-from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import Imu
 
+from aist_selfdiag.common.quaternion import qexp, qmul
 from aist_selfdiag.onboard.calibration import star_tracker_covariance
 from aist_selfdiag.onboard.control import AttitudeController, ManeuverSequencer
 from aist_selfdiag.onboard.faults import FaultDetector
@@ -208,13 +209,16 @@ class AttitudeControllerNode(SimNode):
         if self.st_valid is None:
             return self.q_hold
         t_s, q = self.st_valid
-        rot = Rotation.from_quat(q)
+        x, y, z, w = q.tolist()
+        n = math.sqrt(x * x + y * y + z * z + w * w)
+        q = [x / n, y / n, z / n, w / n]
         dt = self.timing.dt
         t = t_s + self.timing.step_ns
         while t <= t_c:
-            rot = rot * Rotation.from_rotvec(self.body[t] * dt)
+            b0, b1, b2 = self.body[t].tolist()
+            q = qmul(q, qexp(b0 * dt, b1 * dt, b2 * dt))
             t += self.timing.step_ns
-        return rot.as_quat()
+        return np.array(q)
 
     def control(self, t_c: int, plan: ManeuverPlan) -> None:
         if plan.phase_index != self.active_phase:

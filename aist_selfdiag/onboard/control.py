@@ -13,6 +13,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from aist_selfdiag.common.nominal import default_inertia
+from aist_selfdiag.common.quaternion import qconj, qlog, qmatrix, qmul
 from aist_selfdiag.common.slew import SlewProfile, rotation_to
 
 
@@ -61,6 +62,7 @@ class AttitudeController:
     def __init__(self, params: ControllerParams) -> None:
         self.params = params
         self.inertia = np.asarray(params.inertia, dtype=float)
+        self._inertia = tuple(self.inertia.ravel().tolist())  # row-major, for command
         self.kp, self.kd, self.ki = controller_gains(params)
         self.period = 1.0 / params.control_rate_hz  # s
         self.integral = np.zeros(3)  # rad s
@@ -87,23 +89,49 @@ class AttitudeController:
         wheel angular momentum vector in the body frame (N m s), zero if None. t (s) is not
         used by the law itself (the integral advances by one control period per call).
         """
-        d_rot = Rotation.from_quat(q_ref).inv() * Rotation.from_quat(q_meas)
-        d_theta = d_rot.as_rotvec()
-        w = np.asarray(omega_meas, dtype=float)
-        w_ref = d_rot.inv().apply(omega_ref)
-        a_ref = d_rot.inv().apply(alpha_ref)
-        h = np.zeros(3) if h_wheels is None else np.asarray(h_wheels, dtype=float)
-        acc = a_ref - self.kp * d_theta - self.kd * (w - w_ref) - self.ki * self.integral
-        u = self.inertia @ acc + np.cross(w, self.inertia @ w + h)
-        tau = -u
-        peak = float(np.max(np.abs(tau)))
+        # Scalar quaternion algebra (common.quaternion) on the 3-vectors: the same law as
+        # scipy's Rotation gives, without its cost per operation.
+        d = qmul(qconj(_unit(q_ref)), _unit(q_meas))  # q_ref^-1 (x) q_meas
+        dx, dy, dz = qlog(d)
+        r = qmatrix(qconj(d))  # the reference vectors into the body frame
+        wr0, wr1, wr2 = _rotate(r, omega_ref)
+        ar0, ar1, ar2 = _rotate(r, alpha_ref)
+        w0, w1, w2 = (float(v) for v in omega_meas)
+        h0, h1, h2 = (0.0, 0.0, 0.0) if h_wheels is None else (float(v) for v in h_wheels)
+        kp, kd, ki = self.kp, self.kd, self.ki
+        i0, i1, i2 = self.integral.tolist()
+        acc = (ar0 - kp * dx - kd * (w0 - wr0) - ki * i0,
+               ar1 - kp * dy - kd * (w1 - wr1) - ki * i1,
+               ar2 - kp * dz - kd * (w2 - wr2) - ki * i2)
+        j = self._inertia
+        jw = _rotate(j, (w0, w1, w2))
+        g0, g1, g2 = jw[0] + h0, jw[1] + h1, jw[2] + h2
+        ja = _rotate(j, acc)
+        tau = np.array([-(ja[0] + (w1 * g2 - w2 * g1)),
+                        -(ja[1] + (w2 * g0 - w0 * g2)),
+                        -(ja[2] + (w0 * g1 - w1 * g0))])
+        peak = max(abs(tau[0]), abs(tau[1]), abs(tau[2]))
         limit = self.params.torque_limit
         self.saturated = peak > limit
         if self.saturated:
             tau = tau * (limit / peak)
-        elif float(np.linalg.norm(d_theta)) < self.params.integral_band_rad:
-            self.integral = self.integral + d_theta * self.period
+        elif math.sqrt(dx * dx + dy * dy + dz * dz) < self.params.integral_band_rad:
+            self.integral = self.integral + np.array((dx, dy, dz)) * self.period
         return tau
+
+
+def _unit(q) -> list[float]:
+    """q / |q| as floats (as Rotation.from_quat takes a quaternion)."""
+    x, y, z, w = (float(v) for v in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return [x / n, y / n, z / n, w / n]
+
+
+def _rotate(m: tuple[float, ...], v) -> tuple[float, float, float]:
+    """The row-major 3x3 matrix m (9,) times the 3-vector v."""
+    v0, v1, v2 = (float(c) for c in v)
+    return (m[0] * v0 + m[1] * v1 + m[2] * v2, m[3] * v0 + m[4] * v1 + m[5] * v2,
+            m[6] * v0 + m[7] * v1 + m[8] * v2)
 
 
 def wheel_torques(wheel_axes: np.ndarray, torque_body: np.ndarray) -> np.ndarray:

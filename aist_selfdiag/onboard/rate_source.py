@@ -52,6 +52,7 @@ class BodyRateSource:
         self.applied_ns: int | None = None      # stamp of the calibration in use
         self.excluded: dict[int, Fault] = {}    # channel -> the fault that withdrew it
         self.replace_faulty = bool(replace_faulty)
+        self._scalars()
 
     def apply(self, measurement_matrix: np.ndarray, bias_rad_s: np.ndarray, t_ns: int,
               asymmetric_scale_factor: np.ndarray | None = None,
@@ -67,6 +68,32 @@ class BodyRateSource:
                      else np.asarray(axes_body, dtype=float).reshape(3, 3))
         self._g_inv = np.linalg.inv(self.matrix)
         self.applied_ns = int(t_ns)
+        self._scalars()
+
+    def _scalars(self) -> None:
+        """The calibration in use as floats, for the per-sample correction (_correct)."""
+        self._gi = self._g_inv.ravel().tolist()
+        self._b = self.bias.tolist()
+        self._a = self.asym.tolist()
+        self._e = self.axes.ravel().tolist()
+        self._asym_on = bool(self.asym.any())
+
+    def _correct(self, y) -> np.ndarray:
+        """correct_rates for one reading (3,): w = G^-1 (y - b - a |u|), u = e.G^-1 (y - b)."""
+        g, b = self._gi, self._b
+        d0, d1, d2 = y[0] - b[0], y[1] - b[1], y[2] - b[2]
+        w0 = g[0] * d0 + g[1] * d1 + g[2] * d2
+        w1 = g[3] * d0 + g[4] * d1 + g[5] * d2
+        w2 = g[6] * d0 + g[7] * d1 + g[8] * d2
+        if self._asym_on:
+            e, a = self._e, self._a
+            c0 = a[0] * abs(e[0] * w0 + e[1] * w1 + e[2] * w2)
+            c1 = a[1] * abs(e[3] * w0 + e[4] * w1 + e[5] * w2)
+            c2 = a[2] * abs(e[6] * w0 + e[7] * w1 + e[8] * w2)
+            w0 = w0 - (g[0] * c0 + g[1] * c1 + g[2] * c2)
+            w1 = w1 - (g[3] * c0 + g[4] * c1 + g[5] * c2)
+            w2 = w2 - (g[6] * c0 + g[7] * c1 + g[8] * c2)
+        return np.array((w0, w1, w2))
 
     def add_star_tracker(self, t_ns: int, q: np.ndarray) -> list[Fault]:
         """One star-tracker sample (all-zero: no solution); returns the faults it decided."""
@@ -86,14 +113,15 @@ class BodyRateSource:
         """One raw reading (3,) rad/s: (body rate (3,) rad/s, faults decided by it)."""
         found = self.detector.add_gyro(t_ns, reading)
         self._withdraw(found)
-        y = np.asarray(reading, dtype=float)
         if self.excluded and self.replace_faulty:
-            y = y.copy()
+            y = np.array(reading, dtype=float)
             w_st = self.reference.rate
             for j in self.excluded:
                 y[j] = self.matrix[j] @ w_st + self.bias[j] + self.asym[j] * abs(
                     self.axes[j] @ w_st)
-        return correct_rates(self._g_inv, self.bias, self.asym, self.axes, y), found
+            return correct_rates(self._g_inv, self.bias, self.asym, self.axes, y), found
+        y = reading.tolist() if isinstance(reading, np.ndarray) else [float(v) for v in reading]
+        return self._correct(y), found
 
     def _withdraw(self, faults: list[Fault]) -> None:
         for f in faults:

@@ -168,7 +168,10 @@ class LsqCalibrator:
         self._t_ns: int | None = None  # time of the state
         self._dq = [0.0, 0.0, 0.0, 1.0]  # rotation since _q0 (x, y, z, w)
         self._r_dq = qmatrix(self._dq)
-        self._acc = np.zeros((9, 7))  # sum dt R(dq_k) [1, w_k, |u_k|] (flattened R)
+        # The terms since the last covariance step of sum dt R(dq_k) [1, w_k, |u_k|]
+        # (flattened R): R(dq_k) (9,) and dt [1, w_k, |u_k|] (7,) each, summed there at once.
+        self._acc_r: list = []
+        self._acc_w: list = []
         self._span = 0.0  # s since the last covariance step
         self._pending: deque[tuple[int, list[float]]] = deque()
         self._p_diag = self._P.reshape(-1)[::NX + 1]  # view of the diagonal of P
@@ -187,8 +190,13 @@ class LsqCalibrator:
             for part, rows in ((_S, e0), (_M, da), (_N, db)):
                 self._lin[3 * i:3 * i + 3, part.start + i] = rows[i]
         self._col_channel = np.tile(np.arange(3), 4)
-        self._w4 = np.zeros((4, 3, 12))
-        self._w = self._w4.reshape(12, 12)  # view: rows 3 m + j
+        # The transition partials of all seven accumulated terms (see _propagate), (21, 16):
+        # rows 3 k + c (term k, attitude-error row c), columns the sixteen parameters.
+        self._wfull = np.zeros((21, 16))
+        self._w4 = self._wfull[:12, :12].reshape(4, 3, 12)  # views: rows 3 m + j
+        self._w = self._wfull[:12, :12]
+        self._ua_rows = [12 + 3 * i + c for i in range(3) for c in range(3)]
+        self._ua_cols = [13 + i for i in range(3) for c in range(3)]
         self.samples = 0
         self.updates = 0
         self.skipped: dict[str, int] = {}
@@ -210,7 +218,8 @@ class LsqCalibrator:
         """Copies (copy.deepcopy) get their own views of P and W again."""
         self.__dict__.update(state)
         self._p_diag = self._P.reshape(-1)[::NX + 1]
-        self._w = self._w4.reshape(12, 12)
+        self._w4 = self._wfull[:12, :12].reshape(4, 3, 12)
+        self._w = self._wfull[:12, :12]
 
     # --- parameter-dependent quantities ------------------------------------------------
     def _refresh(self) -> None:
@@ -242,6 +251,8 @@ class LsqCalibrator:
         np.multiply((-gi)[None, :, self._col_channel], self._mrow[:, None, :], out=self._w4)
         for j in self.excluded:
             self._w4[:, :, j::3] = 0.0
+        # d w / d a_i through the |u| terms: row 12 + 3 i + c, column 13 + i (a_i)
+        self._wfull[self._ua_rows, self._ua_cols] = self._neg_gi.T.ravel()
         self._noise = (gi * arw2) @ gi.T  # rad^2/s per s of propagation
 
     def _used(self, y: list) -> list:
@@ -344,8 +355,9 @@ class LsqCalibrator:
         self._wb = (mid_ns, [w0, w1, w2])
         self._dq = qmul(self._dq, qexp(w0 * span, w1 * span, w2 * span))
         self._r_dq = r = qmatrix(self._dq)
-        self._acc += np.outer(r, (span, w0 * span, w1 * span, w2 * span,
-                                  u0 * span, u1 * span, u2 * span))
+        self._acc_r.append(r)  # summed at the next covariance step (_propagate)
+        self._acc_w.append((span, w0 * span, w1 * span, w2 * span,
+                            u0 * span, u1 * span, u2 * span))
         self._span += span
 
     def _propagate(self) -> None:
@@ -354,15 +366,20 @@ class LsqCalibrator:
         if span <= 0.0:
             return
         a = np.array(self._r_dq).reshape(3, 3).T  # attitude-error transition over the span
-        acc = self._acc.reshape(3, 3, 7)
+        # acc[r, c, k] = sum dt R(dq)[r, c] [1, w, |u|][k], as columns 3 k + c
+        acc = np.array(self._acc_r).T @ np.array(self._acc_w)
+        self._acc_r = []
+        self._acc_w = []
+        y = a @ acc.reshape(3, 3, 7).transpose(0, 2, 1).reshape(3, 21)
         phi = self._phi  # [[a, b], [0, I]]; tau does not enter the propagation
         phi[:3, :3] = a
-        phi[:3, 3:15] = a @ (acc[:, :, :4].transpose(0, 2, 1).reshape(3, 12) @ self._w)
-        phi[:3, _XA] = a @ np.einsum('rci,ci->ri', acc[:, :, 4:], self._neg_gi)
+        # the twelve coefficients (terms 0-3 through W) and a_1..3 (terms 4-6 through
+        # -G^-1[:, i] |u_i|) at once
+        phi[:3, 3:19] = y @ self._wfull
         phi[:3, _XG] = phi[:3, 6:9]  # the wander enters as the constant bias does
         decay = math.exp(-span / self._tau_b)
         phi[19, 19] = phi[20, 20] = phi[21, 21] = decay  # the wander's block (diagonal)
-        mbar = a @ acc[:, :, 0]  # span x the mean transition of the gyro noise
+        mbar = y[:, :3]  # span x the mean transition of the gyro noise
         P = self._P
         P[:] = phi @ P @ phi.T
         P[:3, :3] += mbar @ self._noise @ mbar.T / span
@@ -370,7 +387,6 @@ class LsqCalibrator:
         self._gm *= decay
         self._q0 = qmul(self._q0, self._dq)
         self._dq = [0.0, 0.0, 0.0, 1.0]
-        self._acc[:] = 0.0
         self._span = 0.0
 
     # --- measurement -----------------------------------------------------------------------
@@ -384,19 +400,20 @@ class LsqCalibrator:
         z = qlog(qmul(pred_inv, q))
         P = self._P
         wv = np.array(w)
-        ph = P[:, :3] - np.outer(P[:, _XT], wv)  # P H^T, H = [I, 0, -w (tau), 0]
-        hph = ph[:3, :] - np.outer(wv, ph[_XT, :])  # H P H^T
+        zv = np.array(z)
+        ph = P[:, :3] - P[:, _XT, None] * wv  # P H^T, H = [I, 0, -w (tau), 0]
+        hph = ph[:3, :] - wv[:, None] * ph[_XT, :]  # H P H^T
         grow2 = 1.0 + (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * self._inv_wc2
         f = self._st_frame
         # formula (11) statistics on the noise scaled back to the rate-free law (R0)
-        self._innovations.append((f @ z / math.sqrt(grow2)).tolist())
-        self._predicted_sum += np.einsum('ij,jk,ik->i', f, hph, f) / grow2
+        self._innovations.append(f @ zv / math.sqrt(grow2))
+        self._predicted_sum += ((f @ hph) * f).sum(axis=1) / grow2  # diag(F HPH^T F^T)
         self._predicted_n += 1
         if len(self._innovations) >= INNOVATION_BATCH:
             self._innovation_moments.update_many(np.array(self._innovations))
             self._innovations = []
         k = ph @ inv3(hph + self._r_st * grow2)  # gain (NX, 3)
-        dx = k @ z
+        dx = k @ zv
         P -= k @ ph.T
         P[:] = 0.5 * (P + P.T)
         x, y, zq, w = qmul(self._q0, qexp(*dx[:3].tolist()))
@@ -582,9 +599,8 @@ class LsqCalibrator:
         qq = (dq[:, :, None] * dq[:, None, :]).reshape(m, 16)  # products q_a q_b
         # qmatrix of each running product: 1 - 2 (yy + zz), 2 (xy - zw), ... (exactly)
         r = _QM_C + _QM_F * (qq[:, _QM_A] + _QM_S * qq[:, _QM_B])
-        terms = r[:, :, None] * w[:, None, :]
-        terms[0] += self._acc
-        self._acc[:] = np.cumsum(terms, axis=0)[-1]  # the sums in add_gyro's order
+        self._acc_r.extend(r.tolist())  # the terms as add_gyro takes them
+        self._acc_w.extend(w.tolist())
         self._dq = [ax, ay, az, aw]
         self._r_dq = tuple(r[-1].tolist())
         self._span = span_total

@@ -86,6 +86,7 @@ with a NaN sigma.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -125,6 +126,19 @@ def rotvec_jacobians(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     k2 = np.array([[x * x - th2, x * y, x * z], [x * y, y * y - th2, y * z],
                    [x * z, y * z, z * z - th2]]) * c  # c [phi]x^2
     return _I3 + half_k + k2, _I3 - half_k + k2
+
+
+@functools.lru_cache(maxsize=1024)
+def _shared_covariance_of(c2: float, a2: float, boresight: tuple[float, ...]) -> np.ndarray:
+    m = star_tracker_covariance(math.sqrt(c2), math.sqrt(a2), np.array(boresight))
+    m.flags.writeable = False  # shared by every caller
+    return m
+
+
+def _shared_covariance(c2: float, a2: float, boresight: np.ndarray) -> np.ndarray:
+    """star_tracker_covariance(sqrt(c2), sqrt(a2), boresight), kept for the pairs of
+    sigmas met again (every estimate() takes every pair of adjacent intervals)."""
+    return _shared_covariance_of(c2, a2, tuple(boresight.tolist()))
 
 
 # --- the paper's interval method ----------------------------------------------------------
@@ -606,7 +620,7 @@ class PaperCalibrator:
         for row, wt, r in ends:
             for row2, wt2, r2 in starts.get(r.t_last, ()):
                 (c1, a1), (c2, a2) = r.st_sigma, r2.st_sigma
-                r_c = star_tracker_covariance(math.sqrt(c1 * c2), math.sqrt(a1 * a2), boresight)
+                r_c = _shared_covariance(c1 * c2, a1 * a2, boresight)
                 c = wt * wt2 * float(r.d_last[i] @ r_c @ r2.d_first[i])
                 cov_z[row, row2] += c
                 cov_z[row2, row] += c
