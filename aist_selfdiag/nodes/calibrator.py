@@ -85,6 +85,12 @@ DEG = math.pi / 180.0
 RAD2DEG = 180.0 / math.pi
 GYRO, SEGMENT, STAR = 0, 1, 2
 NO_ORIENTATION = np.array([-1.0] + [0.0] * 8)
+_NO_ORIENTATION = tuple(NO_ORIENTATION.tolist())
+_NO_ACCELERATION = (0.0, 0.0, 0.0, -1.0) + (0.0,) * 8  # linear acceleration and covariance
+_ENCAP = b'\0\1\0\0'  # little-endian CDR
+# header (frame 'body'), orientation, its covariance, rate, its covariance, acceleration, its
+# covariance: 4 + 9 + 3 + 9 + 3 + 9 float64s
+_IMU_PACK, _IMU_FID, _IMU_FID_LEN = wire._head('body', 37)
 STALL_TICKS = 10  # replay: 0.1 s ticks without progress before the fallback report
 MIN_BLOCK = 4  # replay: fewer gyro samples ready at once go one by one
 # Replay: gyro samples handled between two spins at most. The queues are taken again in
@@ -187,9 +193,6 @@ class CalibratorNode(SimNode):
                                        'geometry_msgs/msg/QuaternionStamped')
         self.subscribe('/fog/imu', Imu, self.on_imu, raw=True)
         self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star, raw=True)
-        self.imu_msg = wire.make('sensor_msgs/msg/Imu')
-        self.imu_msg.header.frame_id = 'body'
-        self.imu_msg.linear_acceleration_covariance[0] = -1.0
 
     @property
     def lsq(self) -> LsqCalibrator:
@@ -220,6 +223,12 @@ class CalibratorNode(SimNode):
                 sigma2[j] = self.lsq.reference_variance(self.nominal[j]
                                                         / np.linalg.norm(self.nominal[j]))
         self.out_cov = (g_inv @ np.diag(sigma2) @ g_inv.T).reshape(-1)
+        # the same as floats, for the per-sample path (_body, publish_calibrated_rate)
+        self._gi = g_inv.ravel().tolist()
+        self._bias = self.applied.bias_now_rad_s.tolist()
+        self._asym = self.asym.tolist()
+        self._axes = np.asarray(self.axes_applied, dtype=float).ravel().tolist()
+        self._out_cov = self.out_cov.tolist()
 
     def _used_reading(self, reading: np.ndarray) -> np.ndarray:
         """The reading with each excluded channel replaced by what the applied calibration
@@ -233,12 +242,24 @@ class CalibratorNode(SimNode):
                       + self.asym[j] * abs(self.axes_applied[j] @ w))
         return out
 
-    def _body(self, used: np.ndarray) -> np.ndarray:
-        """The calibrated body rate (3,) of one used reading, rad/s."""
-        w = self.g_inv @ (used - self.applied.bias_now_rad_s)
+    def _body(self, used: np.ndarray) -> tuple[float, float, float]:
+        """The calibrated body rate (3,) of one used reading, rad/s (scalar arithmetic on
+        the 3-vectors: _bodies' formula)."""
+        g, b = self._gi, self._bias
+        y0, y1, y2 = used.tolist()
+        d0, d1, d2 = y0 - b[0], y1 - b[1], y2 - b[2]
+        w0 = g[0] * d0 + g[1] * d1 + g[2] * d2
+        w1 = g[3] * d0 + g[4] * d1 + g[5] * d2
+        w2 = g[6] * d0 + g[7] * d1 + g[8] * d2
         if self.asym_on:
-            w = w - self.g_inv @ (self.asym * np.abs(self.axes_applied @ w))
-        return w
+            e, a = self._axes, self._asym
+            c0 = a[0] * abs(e[0] * w0 + e[1] * w1 + e[2] * w2)
+            c1 = a[1] * abs(e[3] * w0 + e[4] * w1 + e[5] * w2)
+            c2 = a[2] * abs(e[6] * w0 + e[7] * w1 + e[8] * w2)
+            w0 = w0 - (g[0] * c0 + g[1] * c1 + g[2] * c2)
+            w1 = w1 - (g[3] * c0 + g[4] * c1 + g[5] * c2)
+            w2 = w2 - (g[6] * c0 + g[7] * c1 + g[8] * c2)
+        return w0, w1, w2
 
     def _bodies(self, used: np.ndarray) -> np.ndarray:
         """_body of each row (N, 3)."""
@@ -558,20 +579,15 @@ class CalibratorNode(SimNode):
             self.send_status('running', 0, t)
         self.fire_checkpoints()
 
-    def publish_calibrated_rate(self, t: int, body: np.ndarray) -> None:
-        """/fog/imu_calibrated: the body rate with the estimator's attitude."""
-        m = self.imu_msg
-        m.header.stamp = wire.stamp(t)
-        m.angular_velocity = wire.vector3(body)
-        m.angular_velocity_covariance = self.out_cov
-        q = self.lsq.attitude
+    def publish_calibrated_rate(self, t: int, body: tuple[float, float, float]) -> None:
+        """/fog/imu_calibrated: the body rate with the estimator's attitude, as the CDR
+        bytes wire.to_bytes makes of the Imu message (packed at once)."""
+        q, cov = self.lsq.attitude_and_covariance()
         if q is None:
-            m.orientation = wire.quaternion((0.0, 0.0, 0.0, 1.0))
-            m.orientation_covariance = NO_ORIENTATION
-        else:
-            m.orientation = wire.quaternion(q)
-            m.orientation_covariance = self.lsq.attitude_covariance.reshape(-1)
-        self.pub_imu(m)
+            q, cov = (0.0, 0.0, 0.0, 1.0), _NO_ORIENTATION
+        self.pub_imu(_IMU_PACK.pack(_ENCAP, t // 1_000_000_000, t % 1_000_000_000,
+                                    _IMU_FID_LEN, _IMU_FID, *q, *cov, *body,
+                                    *self._out_cov, *_NO_ACCELERATION))
 
     def _due(self, what: str, t: int, period: int) -> bool:
         """True once per period: at its multiples (live grid) or first sample past them."""

@@ -54,7 +54,7 @@ class _Segment:
     q_anchor: list[float] | None = None  # inverse of the segment's first attitude
     t_anchor_ns: int = 0
     theta: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    sums: np.ndarray = field(default_factory=lambda: np.zeros((5, 3)))  # n, t, d, tt, td
+    sums: list = field(default_factory=lambda: [[0.0] * 3 for _ in range(5)])  # n, t, d, tt, td
 
 
 class ChannelMonitor:
@@ -87,7 +87,7 @@ class ChannelMonitor:
     def add_gyro(self, t_ns: int, body_rate: np.ndarray, dt: float) -> None:
         """One corrected body-rate sample (mean rate over (t - dt, t], rad/s)."""
         (a, b, c), (d, e, f), (g, h, i) = self._e0
-        x, y, z = body_rate.tolist()
+        x, y, z = body_rate.tolist() if isinstance(body_rate, np.ndarray) else body_rate
         w = (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z)
         w1, w2 = self._w1, self._w2
         if w2 is not None:
@@ -142,17 +142,37 @@ class ChannelMonitor:
         if s.q_anchor is None:
             s.q_anchor, s.t_anchor_ns = qconj(q), t_ns
             return
-        ref = self.e0 @ np.array(qlog(qmul(s.q_anchor, q)))
-        d = s.theta - ref
+        r0, r1, r2 = qlog(qmul(s.q_anchor, q))
+        (a, b, c), (d, e, f), (g, h, i) = self._e0
+        th0, th1, th2 = s.theta.tolist()
+        d0 = th0 - (a * r0 + b * r1 + c * r2)
+        d1 = th1 - (d * r0 + e * r1 + f * r2)
+        d2 = th2 - (g * r0 + h * r1 + i * r2)
         t = (t_ns - s.t_anchor_ns) * 1e-9
-        s.sums += np.array([np.ones(3), np.full(3, t), d, np.full(3, t * t), t * d])
+        n, st, sd, stt, std = s.sums  # the five sums per channel, as lists (see _close)
+        tt = t * t
+        n[0] += 1.0
+        n[1] += 1.0
+        n[2] += 1.0
+        st[0] += t
+        st[1] += t
+        st[2] += t
+        sd[0] += d0
+        sd[1] += d1
+        sd[2] += d2
+        stt[0] += tt
+        stt[1] += tt
+        stt[2] += tt
+        std[0] += t * d0
+        std[1] += t * d1
+        std[2] += t * d2
 
     def _close(self) -> None:
         s = self.seg
         self.seg = None
-        if s is None or s.sums[0, 0] < 3:
+        if s is None or s.sums[0][0] < 3:
             return
-        n, st, sd, stt, std = s.sums
+        n, st, sd, stt, std = np.array(s.sums)
         span = st[0] / n[0]
         if (stt[0] / n[0] - span * span) <= 0:
             return

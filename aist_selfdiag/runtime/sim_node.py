@@ -84,7 +84,8 @@ class SimNode(Node):
     def publisher(self, name: str) -> Callable[[Any], None]:
         """A publish function for a graph topic that counts what it sends.
 
-        It takes a rosbags message (see ``wire``) and publishes its canonical CDR bytes. On
+        It takes a rosbags message (see ``wire``) and publishes its canonical CDR bytes
+        (or takes such bytes, made by the node, as they are). On
         a topic served in the process (``inproc``) the bytes are queued for the process's
         subscribers, and go out on DDS only while a reader is matched there.
         """
@@ -98,7 +99,7 @@ class SimNode(Node):
         local = self._local
         if local is None or not local.serves(name):
             def send(msg: Any) -> None:
-                publish(to_bytes(msg))
+                publish(msg if type(msg) is bytes else to_bytes(msg))
                 counts[name] += 1
 
             return send
@@ -107,7 +108,7 @@ class SimNode(Node):
         put = local.queue.append
 
         def send_local(msg: Any) -> None:
-            data = to_bytes(msg)
+            data = msg if type(msg) is bytes else to_bytes(msg)
             if handlers:
                 put((handlers, data))
             if outside[0]:

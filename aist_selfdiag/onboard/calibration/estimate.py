@@ -295,8 +295,18 @@ class AttitudeRate:
         self._window_ns = _s_to_ns(window_s)
         self._accel = float(accel_rad_s2)
         self._samples: deque[tuple[int, list[float]]] = deque()
-        self.rate = np.zeros(3)  # last rate computed (held while fewer than two samples)
+        self._rate = np.zeros(3)  # last rate computed (held while fewer than two samples)
+        self._stale = False  # samples added since: the rate is computed when asked for
         self.span_s = 0.0
+
+    @property
+    def rate(self) -> np.ndarray:
+        """The body rate (3,), rad/s (zeros before two samples)."""
+        if self._stale:
+            qa, qb = self._samples[0][1], self._samples[-1][1]
+            self._rate = np.array(qlog(qmul(qconj(qa), qb))) / self.span_s
+            self._stale = False
+        return self._rate
 
     def add(self, t_ns: int, q: list[float]) -> None:
         """A valid unit attitude (x, y, z, w) at t_ns (in stamp order)."""
@@ -304,9 +314,8 @@ class AttitudeRate:
         while len(self._samples) > 2 and self._samples[1][0] <= t_ns - self._window_ns:
             self._samples.popleft()
         if len(self._samples) >= 2:
-            (ta, qa), (tb, qb) = self._samples[0], self._samples[-1]
-            self.span_s = (tb - ta) * 1e-9
-            self.rate = np.array(qlog(qmul(qconj(qa), qb))) / self.span_s
+            self.span_s = (self._samples[-1][0] - self._samples[0][0]) * 1e-9
+            self._stale = True
 
     def set_covariance(self, cov_st: np.ndarray) -> None:
         """The attitude error covariance (3, 3), rad^2, from now on."""

@@ -7,6 +7,7 @@ quaternions (x, y, z, w), body in ECI (v_eci = R(q) v_body).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 
@@ -214,8 +215,26 @@ class LsqCalibrator:
         self._ref_tau = 0.2  # s between the last two updates (bounded)
         self._refresh()
 
+    # Lists whose items are never changed once added: a copy's list may share them.
+    _SHARED_ITEMS = frozenset({'_innovations', '_acc_r', '_acc_w'})
+    _VIEWS = frozenset({'_p_diag', '_w4', '_w'})
+
+    def __deepcopy__(self, memo: dict) -> LsqCalibrator:
+        """A copy (the fault guard's): every attribute deep-copied except the items of
+        _SHARED_ITEMS; the views of P and W made again on the copy's arrays."""
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        d = new.__dict__
+        for k, v in self.__dict__.items():
+            if k in self._SHARED_ITEMS:
+                d[k] = list(v)
+            elif k not in self._VIEWS:
+                d[k] = copy.deepcopy(v, memo)
+        new.__setstate__({})
+        return new
+
     def __setstate__(self, state: dict) -> None:
-        """Copies (copy.deepcopy) get their own views of P and W again."""
+        """Copies get their own views of P and W again."""
         self.__dict__.update(state)
         self._p_diag = self._P.reshape(-1)[::NX + 1]
         self._w4 = self._wfull[:12, :12].reshape(4, 3, 12)
@@ -660,6 +679,14 @@ class LsqCalibrator:
     def attitude_covariance(self) -> np.ndarray:
         """Covariance (3, 3) of the attitude error, rad^2, body frame, as last propagated."""
         return self._P[:3, :3].copy()
+
+    def attitude_and_covariance(self) -> tuple[list[float] | None, list[float]]:
+        """(attitude, attitude_covariance flattened (9,)) as floats, for a per-sample
+        output; the attitude None before the first fix."""
+        cov = self._P[:3, :3].ravel().tolist()
+        if self._q0 is None:
+            return None, cov
+        return qmul(self._q0, self._dq), cov
 
     @property
     def attitude(self) -> np.ndarray | None:
