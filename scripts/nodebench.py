@@ -95,7 +95,6 @@ def measure(run: Path, repeat: int, nodes: tuple[str, ...]) -> dict[str, list[fl
                                                t_end=t_end * 1e-9))
                 cpu = time.process_time() - t0
                 out[name].append(cpu / span_s)
-                print(f'{name}: {dict(node.counts)}', file=sys.stderr)
                 node.destroy_node()
     finally:
         rclpy.shutdown()
@@ -135,8 +134,12 @@ def main() -> int:
             print(f'{n:>20}: {statistics.median(v) * 1e3:7.3f} ms CPU per simulated s '
                   f'(median of {len(v)})')
         return 0
-    old = _run_tree(args.compare, args.run, args.repeat)
-    new = _run_tree(None, args.run, args.repeat)
+    old: dict[str, list[float]] = {n: [] for n in NODES}
+    new: dict[str, list[float]] = {n: [] for n in NODES}
+    for _ in range(args.repeat):  # old and new in turn, so a change of load hits both
+        for tree, acc in ((args.compare, old), (None, new)):
+            for n, v in _run_tree(tree, args.run, 1).items():
+                acc[n] += v
     print(f'{"node":>20}  {"old ms/s":>9}  {"new ms/s":>9}  {"old/new":>7}  '
           f'(CPU per simulated second, median of {args.repeat})')
     for n in NODES:
