@@ -52,6 +52,7 @@ from aist_selfdiag.onboard.calibration import (
     SegmentDetector,
     identity_estimate,
 )
+from aist_selfdiag.onboard.calibration.estimate import correct_rate_floats
 from aist_selfdiag.onboard.diagnosis import (
     ERROR,
     LEVEL_NAMES,
@@ -246,21 +247,9 @@ class CalibratorNode(SimNode):
     def _body(self, used: np.ndarray) -> tuple[float, float, float]:
         """The calibrated body rate (3,) of one used reading, rad/s (scalar arithmetic on
         the 3-vectors: _bodies' formula)."""
-        g, b = self._gi, self._bias
         y0, y1, y2 = used.tolist()
-        d0, d1, d2 = y0 - b[0], y1 - b[1], y2 - b[2]
-        w0 = g[0] * d0 + g[1] * d1 + g[2] * d2
-        w1 = g[3] * d0 + g[4] * d1 + g[5] * d2
-        w2 = g[6] * d0 + g[7] * d1 + g[8] * d2
-        if self.asym_on:
-            e, a = self._axes, self._asym
-            c0 = a[0] * abs(e[0] * w0 + e[1] * w1 + e[2] * w2)
-            c1 = a[1] * abs(e[3] * w0 + e[4] * w1 + e[5] * w2)
-            c2 = a[2] * abs(e[6] * w0 + e[7] * w1 + e[8] * w2)
-            w0 = w0 - (g[0] * c0 + g[1] * c1 + g[2] * c2)
-            w1 = w1 - (g[3] * c0 + g[4] * c1 + g[5] * c2)
-            w2 = w2 - (g[6] * c0 + g[7] * c1 + g[8] * c2)
-        return w0, w1, w2
+        return correct_rate_floats(self._gi, self._bias, self._asym if self.asym_on else None,
+                                   self._axes, y0, y1, y2)
 
     def _bodies(self, used: np.ndarray) -> np.ndarray:
         """_body of each row (N, 3)."""

@@ -24,7 +24,11 @@ from collections import deque
 import numpy as np
 
 from aist_selfdiag.common.quaternion import check_quaternion
-from aist_selfdiag.onboard.calibration.estimate import AttitudeRate, correct_rates
+from aist_selfdiag.onboard.calibration.estimate import (
+    AttitudeRate,
+    correct_rate_floats,
+    correct_rates,
+)
 from aist_selfdiag.onboard.faults import Fault, FaultDetector
 
 
@@ -80,20 +84,9 @@ class BodyRateSource:
 
     def _correct(self, y) -> np.ndarray:
         """correct_rates for one reading (3,): w = G^-1 (y - b - a |u|), u = e.G^-1 (y - b)."""
-        g, b = self._gi, self._b
-        d0, d1, d2 = y[0] - b[0], y[1] - b[1], y[2] - b[2]
-        w0 = g[0] * d0 + g[1] * d1 + g[2] * d2
-        w1 = g[3] * d0 + g[4] * d1 + g[5] * d2
-        w2 = g[6] * d0 + g[7] * d1 + g[8] * d2
-        if self._asym_on:
-            e, a = self._e, self._a
-            c0 = a[0] * abs(e[0] * w0 + e[1] * w1 + e[2] * w2)
-            c1 = a[1] * abs(e[3] * w0 + e[4] * w1 + e[5] * w2)
-            c2 = a[2] * abs(e[6] * w0 + e[7] * w1 + e[8] * w2)
-            w0 = w0 - (g[0] * c0 + g[1] * c1 + g[2] * c2)
-            w1 = w1 - (g[3] * c0 + g[4] * c1 + g[5] * c2)
-            w2 = w2 - (g[6] * c0 + g[7] * c1 + g[8] * c2)
-        return np.array((w0, w1, w2))
+        return np.array(correct_rate_floats(self._gi, self._b,
+                                            self._a if self._asym_on else None, self._e,
+                                            y[0], y[1], y[2]))
 
     def add_star_tracker(self, t_ns: int, q: np.ndarray) -> list[Fault]:
         """One star-tracker sample (all-zero: no solution); returns the faults it decided."""

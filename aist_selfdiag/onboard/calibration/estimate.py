@@ -201,6 +201,26 @@ def correct_rates(g_inv: np.ndarray, bias_rad_s: np.ndarray, asym: np.ndarray,
     return w - (u * a) @ np.asarray(g_inv).T
 
 
+def correct_rate_floats(g: list[float], b: list[float], a: list[float] | None,
+                        e: list[float], y0: float, y1: float, y2: float
+                        ) -> tuple[float, float, float]:
+    """correct_rates for one reading (y0, y1, y2) rad/s in scalar arithmetic, cheaper than
+    numpy on a 3-vector: g = G^-1 and e = the axes as 9 floats each (row by row), b the
+    bias (3,) rad/s, a the asymmetric scale factors (3,) or None when all are zero."""
+    d0, d1, d2 = y0 - b[0], y1 - b[1], y2 - b[2]
+    w0 = g[0] * d0 + g[1] * d1 + g[2] * d2
+    w1 = g[3] * d0 + g[4] * d1 + g[5] * d2
+    w2 = g[6] * d0 + g[7] * d1 + g[8] * d2
+    if a is not None:
+        c0 = a[0] * abs(e[0] * w0 + e[1] * w1 + e[2] * w2)
+        c1 = a[1] * abs(e[3] * w0 + e[4] * w1 + e[5] * w2)
+        c2 = a[2] * abs(e[6] * w0 + e[7] * w1 + e[8] * w2)
+        w0 = w0 - (g[0] * c0 + g[1] * c1 + g[2] * c2)
+        w1 = w1 - (g[3] * c0 + g[4] * c1 + g[5] * c2)
+        w2 = w2 - (g[6] * c0 + g[7] * c1 + g[8] * c2)
+    return w0, w1, w2
+
+
 def _estimate(
     method: str, nominal_axes: np.ndarray, k: np.ndarray, b: np.ndarray, mis: np.ndarray,
     sk: np.ndarray, sb: np.ndarray, smis: np.ndarray, samples: int, intervals: int,
