@@ -9,6 +9,7 @@ it prints figures.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import statistics
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from aist_selfdiag.runtime.orchestrator import OneLineParser
+from aist_selfdiag.runtime.profiling import PROFILE_ENV, shares
 
 ROOT = Path(__file__).resolve().parents[2]
 RUN_ALL = ROOT / 'scripts' / 'run_all.py'
@@ -37,7 +39,8 @@ def checkout_command(root: Path | None) -> tuple[list[str], dict[str, str] | Non
         raise RuntimeError(f'{root}: no .venv (run make venv there)')
     # Its venv bootstraps the ROS libraries itself, once per process tree (see Makefile),
     # and must not find this venv's (its messages may differ) on the library path.
-    env = {k: v for k, v in os.environ.items() if k != '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('_ROS_WHEELS_BOOTSTRAP_COMPLETE', PROFILE_ENV)}
     ours = os.path.realpath(sys.prefix) + os.sep
     keep = [d for d in env.get('LD_LIBRARY_PATH', '').split(os.pathsep)
             if d and not os.path.realpath(d).startswith(ours)]
@@ -195,6 +198,40 @@ def table(name: str, s: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def profiled(root: Path, name: str, single_process: bool) -> Path:
+    """The folder of one scenario's (or the replay's) profiles under bench --profile DIR."""
+    return root / (name + ('_single_process' if single_process else ''))
+
+
+@contextlib.contextmanager
+def profiling_to(root: Path | None, name: str, single_process: bool):
+    """Within: this checkout's node processes profile their loops (nothing if root is None)."""
+    if root is None:
+        yield
+        return
+    os.environ[PROFILE_ENV] = str(profiled(root, name, single_process))
+    try:
+        yield
+    finally:
+        os.environ.pop(PROFILE_ENV, None)
+
+
+def profile_table(folder: Path, top: int = 12) -> str:
+    """Where each process's loop spent its time (the profiles bench --profile asked the
+    node processes for, runtime/profiling.py): its largest source files."""
+    by_process: dict[str, list[Path]] = {}
+    for path in sorted(folder.glob('*.prof')):
+        by_process.setdefault(path.stem.rsplit('-', 1)[0], []).append(path)
+    lines = [f'profile ({folder}): share of each process\'s loop time by source file; '
+             'built-ins count for their callers']
+    for process, paths in by_process.items():
+        rows = shares(paths)
+        total = sum(r[1] for r in rows)
+        lines.append(f'  {process} ({len(paths)} run(s), {total:.1f} s profiled)')
+        lines += [f'    {share:6.1%}  {group}' for group, _s, share in rows[:top]]
+    return '\n'.join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineParser(prog='bench.py', description=__doc__)
     ap.add_argument('--scenarios', default='quick,paper', help='comma-separated')
@@ -215,7 +252,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--campaign', type=int, default=None, metavar='N',
                     help='campaign throughput: N seeds of the first scenario back to back, '
                          'then as one campaign (monte_carlo.py, one worker per core)')
+    ap.add_argument('--profile', type=Path, default=None, metavar='DIR',
+                    help='profile the loop of every node process of this checkout\'s runs '
+                         '(cProfile, into DIR) and print where the time went; the '
+                         'profiled runs\' figures are slower and are not figures')
     args = ap.parse_args(argv)
+    if args.profile is not None:
+        args.profile = args.profile.resolve()
     if args.against is not None:
         args.against = args.against.resolve()
     if args.campaign is not None:
@@ -253,10 +296,14 @@ def main(argv: list[str] | None = None) -> int:
                                              extra + topics, args.against))
                     print(f'replay run {i + 1} against: RTF {other[-1]["rtf"]:.0f}x',
                           file=sys.stderr)
-                runs.append(replay_once(bag, Path(tmp) / f'replay{i}', extra + topics))
+                with profiling_to(args.profile, 'replay', args.single_process):
+                    runs.append(replay_once(bag, Path(tmp) / f'replay{i}', extra + topics))
                 print(f'replay run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
             results['replay'] = summarise(runs)
             print(table(f'replay of {bag}{mode}', results['replay']), flush=True)
+            if args.profile:
+                print(profile_table(profiled(args.profile, 'replay', args.single_process)),
+                      flush=True)
             if args.against:
                 results['replay']['comparison'] = comparison('replay' + mode, runs, other,
                                                              args.against)
@@ -270,10 +317,14 @@ def main(argv: list[str] | None = None) -> int:
                                           extra, args.against))
                     print(f'{name} run {i + 1} against: RTF {other[-1]["rtf"]:.0f}x',
                           file=sys.stderr)
-                runs.append(run_once(name, args.seed, Path(tmp) / f'{name}{i}', extra))
+                with profiling_to(args.profile, name, args.single_process):
+                    runs.append(run_once(name, args.seed, Path(tmp) / f'{name}{i}', extra))
                 print(f'{name} run {i + 1}: RTF {runs[-1]["rtf"]:.0f}x', file=sys.stderr)
             results[name] = summarise(runs)
             print(table(name + mode, results[name]), flush=True)
+            if args.profile:
+                print(profile_table(profiled(args.profile, name, args.single_process)),
+                      flush=True)
             if args.against:
                 results[name]['comparison'] = comparison(name + mode, runs, other,
                                                          args.against)

@@ -22,7 +22,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from aist_selfdiag.runtime import graph, wire
+from aist_selfdiag.runtime import graph, profiling, wire
 from aist_selfdiag.runtime.config import ConfigError
 from aist_selfdiag.runtime.inproc import LocalDelivery
 from aist_selfdiag.runtime.knowledge import is_truth_key
@@ -275,6 +275,7 @@ def run_nodes(factories: Sequence[Callable[[], SimNode]],
     nodes: list[SimNode] = []
     code = 0
     _local = local
+    profile = None
     try:
         for factory in factories:
             if stop:
@@ -284,6 +285,7 @@ def run_nodes(factories: Sequence[Callable[[], SimNode]],
         coalesce_s = follower_settings(nodes[0]) if len(nodes) == 1 else 0.0
         _local = None
         executor = LeanExecutor(nodes, coalesce_s, local) if nodes else None
+        profile = profiling.start('-'.join(n.get_name() for n in nodes))  # only if asked
         while executor and not stop and rclpy.ok() and not all(n.finished for n in nodes):
             busy = any(n.has_work() for n in nodes)
             executor.spin_once(timeout_sec=0.0 if busy else IDLE_WAIT_S)
@@ -298,6 +300,7 @@ def run_nodes(factories: Sequence[Callable[[], SimNode]],
         code = 2
     finally:
         _local = None
+        profiling.stop(profile)
         for n in nodes:
             try:
                 n.on_shutdown()
