@@ -1,7 +1,8 @@
 """Where a run's time goes: each node process profiles its spin loop when asked.
 
 With the environment variable ``AIST_SELFDIAG_PROFILE`` naming a folder, every node
-process (separate or composed) runs its loop under ``cProfile`` and writes
+process (separate or composed) runs its loop under ``cProfile``, timed by the CPU time of
+the loop's thread (a wait for messages costs nothing), and writes
 ``FOLDER/<nodes>-<pid>.prof`` when it ends. ``shares`` reads such files and says which
 source file the time was spent in. A built-in (a numpy call, a struct pack, a lock) has no
 file of its own: its time goes to the files that called it, in proportion to their calls'
@@ -16,6 +17,7 @@ from __future__ import annotations
 import cProfile
 import os
 import pstats
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -29,7 +31,7 @@ def start(label: str) -> tuple[cProfile.Profile, Path] | None:
         return None
     path = Path(folder) / f'{label}-{os.getpid()}.prof'
     path.parent.mkdir(parents=True, exist_ok=True)
-    prof = cProfile.Profile()
+    prof = cProfile.Profile(time.thread_time)  # CPU of the loop's thread, not its waits
     prof.enable()
     return prof, path
 
