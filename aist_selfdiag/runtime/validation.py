@@ -220,13 +220,18 @@ def _number(params: dict[str, Any], key: str) -> float:
     return float(value)
 
 
-def _vector(params: dict[str, Any], key: str, n: int) -> np.ndarray:
+def _floats(params: dict[str, Any], key: str, what: str) -> np.ndarray:
+    """The parameter as a flat array of floats; ConfigError 'must be WHAT' otherwise."""
     if key not in params:
         raise ConfigError(f'missing parameter {key}')
     try:
-        arr = np.asarray(params[key], dtype=float).reshape(-1)
+        return np.asarray(params[key], dtype=float).reshape(-1)
     except (TypeError, ValueError):
-        raise ConfigError(f'parameter {key} must be a list of {n} numbers') from None
+        raise ConfigError(f'parameter {key} must be {what}') from None
+
+
+def _vector(params: dict[str, Any], key: str, n: int) -> np.ndarray:
+    arr = _floats(params, key, f'a list of {n} numbers')
     if arr.size != n:
         raise ConfigError(f'parameter {key} must have {n} values, has {arr.size}')
     return arr
@@ -247,12 +252,7 @@ def _integer(params: dict[str, Any], key: str, low: int) -> None:
 
 def _turn_angles(params: dict[str, Any], key: str) -> None:
     """A list of turn angles, each in (0, 360] deg, none twice."""
-    if key not in params:
-        raise ConfigError(f'missing parameter {key}')
-    try:
-        arr = np.asarray(params[key], dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ConfigError(f'parameter {key} must be a list of numbers') from None
+    arr = _floats(params, key, 'a list of numbers')
     if arr.size == 0:
         raise ConfigError(f'parameter {key} must not be an empty list')
     bad = [float(x) for x in arr if not (0.0 < x <= 360.0)]
