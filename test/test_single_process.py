@@ -11,7 +11,7 @@ import sys
 import time
 
 from conftest import ROOT, run_all
-from test_determinism import bag_messages
+from test_determinism import assert_same_files, bag_messages
 from test_reliability import assert_bag_intact, children
 
 
@@ -26,6 +26,8 @@ def test_live_run_in_one_process_gives_the_same_bag(quick_seed7, tmp_path):
     assert set(a) == set(b)
     for topic in a:
         assert a[topic] == b[topic], topic
+    # And the files themselves: the recorder writes in the canonical order (bag.writer).
+    assert_same_files(quick_seed7.bag, out / 'bag')
     report = json.loads((out / 'report.json').read_text())
     assert set(report['processes']) == {'graph', 'orchestrator', 'report'}
     # Every estimate and verdict: calibration, noise, diagnostics, faults, attitude error.

@@ -94,6 +94,8 @@ PARAM_CASES = [
          ('sim.follower_status_period_s', 'FOG sample periods')),
     Case('follower_lag_below_status', {'sim.follower_max_lag_s': 2.0},
          ('sim.follower_max_lag_s', 'sim.follower_status_period_s')),
+    Case('order_window_below_lag', {'recorder.order_window_s': 24.0},
+         ('recorder.order_window_s', 'sim.follower_max_lag_s', '25 s')),
     Case('deadline_zero', {'sim.lockstep_deadline_s': 0.0},
          ('sim.lockstep_deadline_s', 'positive')),
     Case('follower_batch_negative', {'sim.follower_batch_ms': -1.0},

@@ -1,8 +1,11 @@
 """recorder: every graph topic, as raw CDR, into a rosbag2 bag (MCAP storage, version 9).
 
-Messages are written as they arrive, undeserialised, with the log time set to their own
-stamp (simulation time). It reports how far it has got on /sim/status (from the /fog/imu
-stamps) so that the dynamics can wait for it, and its per-topic counts on request.
+Messages are written undeserialised, with the log time set to their own stamp (simulation
+time), in the canonical order of ``bag.writer.OrderedBagWriter``: held for
+``recorder.order_window_s`` of stamp time, then sorted by stamp and topic, so the file is
+the same, byte for byte, whichever graph mode recorded it. It reports how far it has got
+on /sim/status (from the /fog/imu stamps) so that the dynamics can wait for it, and its
+per-topic counts on request.
 """
 
 from __future__ import annotations
@@ -18,9 +21,9 @@ from rosbags.interfaces import (
     QosReliability,
     QosTime,
 )
-from rosbags.rosbag2 import StoragePlugin, Writer
 
 from aist_selfdiag.bag.types import typestore
+from aist_selfdiag.bag.writer import OrderedBagWriter
 from aist_selfdiag.runtime import graph
 from aist_selfdiag.runtime.config import num
 from aist_selfdiag.runtime.sim_node import SimNode, ros_class, run_node
@@ -42,8 +45,8 @@ class RecorderNode(SimNode):
     def __init__(self) -> None:
         super().__init__('recorder')
         self.bag_path = Path(self.params['recorder.bag_path'])
-        self.writer = Writer(self.bag_path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.writer.open()
+        window_ns = int(round(num(self.params, 'recorder.order_window_s') * 1e9))
+        self.writer = OrderedBagWriter(self.bag_path, window_ns)
         store = typestore()
         self.send_status('ready', 0, 0)
         self.written = 0
@@ -59,7 +62,7 @@ class RecorderNode(SimNode):
         return 1
 
     def _writer_for(self, name: str, conn):
-        write = self.writer.write
+        write = self.writer.add
         counts = self.counts
         is_progress = name == PROGRESS_TOPIC
 
@@ -79,6 +82,10 @@ class RecorderNode(SimNode):
 
     def on_shutdown(self) -> None:
         self.writer.close()
+        if self.writer.late:
+            self.get_logger().warning(
+                f'{self.writer.late} messages arrived more than recorder.order_window_s behind '
+                'the latest stamp: all are in the bag, in arrival order')
 
 
 def main() -> None:

@@ -33,8 +33,9 @@ The rules:
   each topic's messages in publication order, as a DDS writer delivers them, and a
   callback that publishes while it is called only adds to the queue: nothing recurses.
   Across topics the order may differ from DDS's, which the nodes do not depend on (each
-  processes by stamp); the recorder writes each topic in publication order, so each
-  topic's messages in the bag are the same, byte for byte, as in a separate-process run.
+  processes by stamp); the recorder writes the messages sorted by stamp and topic
+  (``bag.writer``), so the bag is the same file, byte for byte, as a separate-process
+  run's.
 - **Readiness.** A node's counts of matched peers (``SimNode._matched``) add the process's
   own publishers and subscribers of a served topic to DDS's.
 """

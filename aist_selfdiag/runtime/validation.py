@@ -52,6 +52,7 @@ POSITIVE = (
     'controller.natural_frequency_rad_s', 'controller.damping',
     'controller.max_accel_deg_s2', 'controller.default_rate_deg_s',
     'calibrator.segment_history_s', 'sim.follower_max_lag_s', 'sim.status_period_s',
+    'recorder.order_window_s',
     'diagnosis.mismatch_warn_deg_s', 'diagnosis.noise_warn_ratio', 'replay.window_s',
     'diagnosis.fault_stuck_s', 'diagnosis.fault_noise_window_s', 'diagnosis.fault_noise_ratio',
     'diagnosis.fault_jump_window_s', 'diagnosis.fault_jump_deg_h', 'diagnosis.st_dropout_s',
@@ -95,6 +96,12 @@ def validate_params(params: dict[str, Any]) -> None:
         if _number(params, key) < _number(params, other):
             raise ConfigError(f'parameter {key} must be at least {other} '
                               f'({_number(params, key):g} < {_number(params, other):g})')
+    lag = (_number(params, 'sim.follower_max_lag_s')
+           + _number(params, 'sim.follower_status_period_s'))
+    if _number(params, 'recorder.order_window_s') < lag:
+        raise ConfigError(f'parameter recorder.order_window_s must be at least '
+                          f'sim.follower_max_lag_s + sim.follower_status_period_s ({lag:g} s): '
+                          'a follower\'s messages reach the recorder that far behind')
     _integer(params, 'sim.seed', 0)
     _integer(params, 'sim.dynamics_substeps', 1)
     _integer(params, 'sim.follower_nice', 0)
