@@ -23,7 +23,7 @@ from pathlib import Path
 import netns
 import pytest
 from rosbags.highlevel import AnyReader
-from test_determinism import bag_messages
+from test_determinism import assert_same_files, bag_messages
 
 from aist_selfdiag.bag.types import typestore
 from aist_selfdiag.runtime.config import load_params, num
@@ -60,6 +60,7 @@ def test_graph_across_two_hosts_records_the_one_host_bag(quick_seed7, quick_seed
     for topic in one_host:
         assert len(split[topic]) == len(one_host[topic]), topic
         assert split[topic] == one_host[topic], topic
+    assert_same_files(quick_seed7.bag, again.bag)  # the files too (canonical order)
 
 
 def test_link_down_ends_the_run_naming_the_lost_nodes(quick_seed7, lab, tmp_path):
