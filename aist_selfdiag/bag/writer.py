@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import struct
 from bisect import bisect_left
+from operator import itemgetter
 from pathlib import Path
 
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -28,6 +29,8 @@ from rosbags.rosbag2.enums import CompressionMode
 _MESSAGE = struct.Struct('<BQHIQQ')
 _MESSAGE_FIELDS = 22  # the record's bytes before the data
 CHUNK_BYTES = 2**20  # rosbags closes a chunk once its records pass this size
+_CID_BITS = 16  # connection ids below 2**16 (MCAP's channel ids are u16)
+_KEY = itemgetter(0)
 
 
 class OrderedBagWriter:
@@ -47,9 +50,8 @@ class OrderedBagWriter:
         self._bag.open()
         if self._bag.compression_mode != CompressionMode.NONE:  # the records written here
             raise ValueError('OrderedBagWriter writes uncompressed bags only')
-        self._connections: dict[int, object] = {}
-        self._pending: list[tuple[int, int, int, bytes]] = []  # (t_ns, conn id, seq, data)
-        self._seq = 0
+        # (t_ns << 16 | conn id, data), sorted stably: arrival order within a key
+        self._pending: list[tuple[int, bytes]] = []
         self._latest = -1
         self._next_flush = 0
         self._written_to = -1  # every message with a stamp below this has been written
@@ -58,7 +60,8 @@ class OrderedBagWriter:
     def add_connection(self, topic: str, msgtype: str, **kwargs):
         """A topic of the bag (rosbags ``Writer.add_connection``'s arguments)."""
         conn = self._bag.add_connection(topic, msgtype, **kwargs)
-        self._connections[conn.id] = conn
+        if conn.id >= 1 << _CID_BITS:
+            raise ValueError('at most 65535 connections')
         return conn
 
     def add(self, conn, t_ns: int, data: bytes) -> None:
@@ -66,10 +69,9 @@ class OrderedBagWriter:
         data must not change afterwards (bytes)."""
         if t_ns < self._written_to:
             self.late += 1
-            self._write([(t_ns, conn.id, 0, data)])
+            self._write([((t_ns << _CID_BITS) | conn.id, data)])
             return
-        self._pending.append((t_ns, conn.id, self._seq, data))
-        self._seq += 1
+        self._pending.append(((t_ns << _CID_BITS) | conn.id, data))
         if t_ns > self._latest:
             self._latest = t_ns
             if t_ns >= self._next_flush:
@@ -79,8 +81,9 @@ class OrderedBagWriter:
     def flush(self, before_ns: int | None = None) -> None:
         """Write every held message stamped before before_ns (all when None), in order."""
         pending = self._pending
-        pending.sort()
-        cut = len(pending) if before_ns is None else bisect_left(pending, (before_ns,))
+        pending.sort(key=_KEY)
+        cut = (len(pending) if before_ns is None
+               else bisect_left(pending, before_ns << _CID_BITS, key=_KEY))
         if cut:
             self._write(pending[:cut])
             del pending[:cut]
@@ -93,7 +96,7 @@ class OrderedBagWriter:
         self.flush()
         self._bag.close()
 
-    def _write(self, items: list[tuple[int, int, int, bytes]]) -> None:
+    def _write(self, items: list[tuple[int, bytes]]) -> None:
         """The effect of rosbags' Writer.write (and its McapWriter.write) for each item."""
         bag = self._bag
         storage = bag.storage
@@ -102,7 +105,9 @@ class OrderedBagWriter:
         chunk = storage.chunk
         bio, msgs = chunk.bio, chunk.msgs
         lo, hi = chunk.message_start_time, chunk.message_end_time
-        for t, cid, _, data in items:
+        mask = (1 << _CID_BITS) - 1
+        for key, data in items:
+            t, cid = key >> _CID_BITS, key & mask
             counts[cid] += 1
             stats[cid] += 1
             if t < lo:
@@ -119,8 +124,8 @@ class OrderedBagWriter:
                 bio, msgs = chunk.bio, chunk.msgs
                 lo, hi = chunk.message_start_time, chunk.message_end_time
         chunk.message_start_time, chunk.message_end_time = lo, hi
-        t_min = min(t for t, _, _, _ in items)
-        t_max = max(t for t, _, _, _ in items)
+        t_min = min(items, key=_KEY)[0] >> _CID_BITS
+        t_max = max(items, key=_KEY)[0] >> _CID_BITS
         bag.min_timestamp = min(bag.min_timestamp, t_min)
         bag.max_timestamp = max(bag.max_timestamp, t_max)
         storage.message_start_time = min(storage.message_start_time, t_min)

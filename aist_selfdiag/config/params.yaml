@@ -28,9 +28,10 @@
     sim.follower_max_lag_s: 20.0    # dynamics waits when a follower (recorder, calibrator,
                                     # noise estimator) lags more than this, simulated s
     sim.follower_status_period_s: 5.0  # followers report progress this often, simulated s
-    recorder.order_window_s: 120.0  # the recorder holds messages this long (simulated s) and
-                                    # writes them in stamp order: at least the lag above
-                                    # plus one status period
+    recorder.order_window_s: 60.0   # the recorder holds messages this long (simulated s) and
+                                    # writes them in stamp order; at least twice the lag
+                                    # above plus one status period (messages from the
+                                    # followers arrive up to about 28 s late)
     sim.lockstep_deadline_s: 30.0   # wall seconds a node may take to answer before the run fails
     sim.follower_batch_ms: 10.0     # followers take their queued messages at most this often,
                                     # wall ms (one wake-up per burst; 0: on every message)

@@ -96,12 +96,12 @@ def validate_params(params: dict[str, Any]) -> None:
         if _number(params, key) < _number(params, other):
             raise ConfigError(f'parameter {key} must be at least {other} '
                               f'({_number(params, key):g} < {_number(params, other):g})')
-    lag = (_number(params, 'sim.follower_max_lag_s')
-           + _number(params, 'sim.follower_status_period_s'))
+    lag = 2.0 * (_number(params, 'sim.follower_max_lag_s')
+                 + _number(params, 'sim.follower_status_period_s'))
     if _number(params, 'recorder.order_window_s') < lag:
-        raise ConfigError(f'parameter recorder.order_window_s must be at least '
+        raise ConfigError(f'parameter recorder.order_window_s must be at least twice '
                           f'sim.follower_max_lag_s + sim.follower_status_period_s ({lag:g} s): '
-                          'a follower\'s messages reach the recorder that far behind')
+                          'a follower\'s messages reach the recorder up to about that far behind')
     _integer(params, 'sim.seed', 0)
     _integer(params, 'sim.dynamics_substeps', 1)
     _integer(params, 'sim.follower_nice', 0)
