@@ -175,3 +175,28 @@ def test_two_runs_at_once_do_not_hear_each_other(quick_seed7, quick_seed8, tmp_p
         assert p.returncode == 0, err
     assert bag_messages(tmp_path / 'both7' / 'bag') == bag_messages(quick_seed7.bag)
     assert bag_messages(tmp_path / 'both8' / 'bag') == bag_messages(quick_seed8.bag)
+
+
+def test_signal_during_start_up_is_an_interruption(tmp_path):
+    """SIGTERM to the orchestrator while it starts the graph (its node processes just
+    spawned, its own ROS node being made): exit 143 and an 'interrupted' report, not a
+    failure, and no node process left. (With rclpy's own signal handlers the context was
+    shut down at once, and a signal that landed inside the node's creation made it exit 1;
+    that window is a few ms, so this test does not reach it every time.)"""
+    out = tmp_path / 'run'
+    proc = start_quick(out)
+    deadline = time.monotonic() + 90.0
+    kids: list[int] = []
+    while time.monotonic() < deadline and not kids and proc.poll() is None:
+        kids = [k for k in children(proc.pid) if 'aist_selfdiag.nodes.' in cmdline(k)]
+        time.sleep(0.005)
+    assert kids, 'no node process was started'
+    os.kill(proc.pid, signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 143, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'interrupted by SIGTERM' in lines[0], stderr
+    report = json.loads((out / 'report.json').read_text())
+    assert report['status'] == 'interrupted' and report['exit_code'] == 143
+    time.sleep(0.5)
+    assert not [k for k in children(proc.pid) + kids if alive(k)], 'node processes survived'

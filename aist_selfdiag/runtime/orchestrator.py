@@ -207,7 +207,13 @@ class GraphSession:
                 self.procs.append(NodeProcess(name, files[name], self.out / 'logs', env))
         os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION',
                                                 *external.DDS_ENV_KEYS) if k in env})
-        rclpy.init(args=['--ros-args', '--disable-stdout-logs'])
+        # Without rclpy's own signal handlers: they would shut the context down at once,
+        # so a SIGTERM during start-up surfaced as a failed node creation (exit 1) instead
+        # of the Interrupted that main()'s handler raises (exit 143).
+        from rclpy.signals import SignalHandlerOptions
+
+        rclpy.init(args=['--ros-args', '--disable-stdout-logs'],
+                   signal_handler_options=SignalHandlerOptions.NO)
         self._make_node()
 
     def _make_node(self) -> None:
@@ -412,12 +418,13 @@ class GraphSession:
         if self.server is not None:
             self.server.stop()
         if self.node is not None:
+            self.node.destroy_node()
+            self.node = None
+        if 'rclpy' in sys.modules:  # also when a signal came between init and the node
             import rclpy
 
-            self.node.destroy_node()
             if rclpy.ok():
                 rclpy.shutdown()
-            self.node = None
 
 
 class LiveRun:
