@@ -182,7 +182,9 @@ def test_signal_during_start_up_is_an_interruption(tmp_path):
     spawned, its own ROS node being made): exit 143 and an 'interrupted' report, not a
     failure, and no node process left. (With rclpy's own signal handlers the context was
     shut down at once, and a signal that landed inside the node's creation made it exit 1;
-    that window is a few ms, so this test does not reach it every time.)"""
+    that window is a few ms, so this test does not reach it every time. A signal while a
+    node process was being started could leave that process running on a released
+    domain, where it served the next run.)"""
     out = tmp_path / 'run'
     proc = start_quick(out)
     deadline = time.monotonic() + 90.0
@@ -199,4 +201,16 @@ def test_signal_during_start_up_is_an_interruption(tmp_path):
     report = json.loads((out / 'report.json').read_text())
     assert report['status'] == 'interrupted' and report['exit_code'] == 143
     time.sleep(0.5)
-    assert not [k for k in children(proc.pid) + kids if alive(k)], 'node processes survived'
+    # every process of the run, wherever it was in its start-up: they name OUT in their
+    # arguments (the params file)
+    left = [int(d.name) for d in Path('/proc').iterdir() if d.name.isdigit()
+            and int(d.name) != os.getpid() and str(out) in _cmdline_or_empty(int(d.name))
+            and alive(int(d.name))]
+    assert not left, f'processes of the run survived: {[cmdline(k) for k in left]}'
+
+
+def _cmdline_or_empty(pid: int) -> str:
+    try:
+        return cmdline(pid)
+    except OSError:
+        return ''

@@ -18,6 +18,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, NoReturn
@@ -60,6 +62,27 @@ class Interrupted(Exception):
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
         self.exit_code = 128 + signum
+
+
+class _Deferral:
+    """While depth > 0, main()'s signal handler records the signal instead of raising."""
+
+    depth = 0
+    pending: int | None = None
+
+
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold SIGINT/SIGTERM's Interrupted until the block is done (raised at its end): a
+    child process started inside it is always in the session's list, so it is stopped."""
+    _Deferral.depth += 1
+    try:
+        yield
+    finally:
+        _Deferral.depth -= 1
+        if _Deferral.depth == 0 and _Deferral.pending is not None:
+            signum, _Deferral.pending = _Deferral.pending, None
+            raise Interrupted(signum)
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -197,14 +220,18 @@ class GraphSession:
         if self.profile is not None:
             env.update(external.dds_environment(self.profile, env))
             if external.serves_discovery(external.read_profile(self.profile), env):
-                self.server = external.DiscoveryServer(self.profile, self.out / 'logs', env)
+                with signals_deferred():
+                    self.server = external.DiscoveryServer(self.profile, self.out / 'logs',
+                                                           env)
         local = tuple(n for n in self.nodes if n not in self.external)
         if self.single_process and local:
-            self.procs.append(NodeProcess('graph', every, self.out / 'logs', env,
-                                          composed=local))
+            with signals_deferred():
+                self.procs.append(NodeProcess('graph', every, self.out / 'logs', env,
+                                              composed=local))
         elif not self.single_process:
             for name in local:
-                self.procs.append(NodeProcess(name, files[name], self.out / 'logs', env))
+                with signals_deferred():
+                    self.procs.append(NodeProcess(name, files[name], self.out / 'logs', env))
         os.environ.update({k: env[k] for k in ('ROS_DOMAIN_ID', 'RMW_IMPLEMENTATION',
                                                 *external.DDS_ENV_KEYS) if k in env})
         # Without rclpy's own signal handlers: they would shut the context down at once,
@@ -928,6 +955,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
 
     def on_signal(signum, _frame):
+        if _Deferral.depth:
+            _Deferral.pending = signum
+            return
         raise Interrupted(signum)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
