@@ -190,7 +190,8 @@ def test_signal_during_start_up_is_an_interruption(tmp_path):
     deadline = time.monotonic() + 90.0
     kids: list[int] = []
     while time.monotonic() < deadline and not kids and proc.poll() is None:
-        kids = [k for k in children(proc.pid) if 'aist_selfdiag.nodes.' in cmdline(k)]
+        kids = [k for k in children(proc.pid)
+                if 'aist_selfdiag.nodes.' in _cmdline_or_empty(k)]  # a child may be gone
         time.sleep(0.005)
     assert kids, 'no node process was started'
     os.kill(proc.pid, signal.SIGTERM)
