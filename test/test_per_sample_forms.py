@@ -371,7 +371,8 @@ class OldSlew(SlewProfile):
             return self.q_end.copy(), zero, zero.copy()
         theta, rate, accel = self._profile(t - self.t_start)
         s = self._sign
-        q = (self._r_start * Rotation.from_rotvec(self.axis * (s * theta))).as_quat()
+        r = Rotation.from_quat(self.q_start) * Rotation.from_rotvec(self.axis * (s * theta))
+        q = r.as_quat()
         return q, self.axis * (s * rate), self.axis * (s * accel)
 
 

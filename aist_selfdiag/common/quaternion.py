@@ -1,6 +1,8 @@
 """Quaternion helpers on plain (x, y, z, w) sequences for the per-sample paths.
 
-A scipy ``Rotation`` costs ~10 us per operation there; these are checked against
+A scipy ``Rotation`` costs ~10 us per operation there, and importing
+``scipy.spatial.transform`` adds about 30 MB to a node process (it loads scipy.sparse and
+scipy.linalg), so the node processes use these instead; they are checked against
 ``Rotation`` in the tests. Hamilton convention, scalar last, as ROS and scipy use.
 """
 
@@ -76,3 +78,37 @@ def qmatrix(q) -> tuple[float, ...]:
     return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - zw), 2.0 * (xz + yw),
             2.0 * (xy + zw), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - xw),
             2.0 * (xz - yw), 2.0 * (yz + xw), 1.0 - 2.0 * (xx + yy))
+
+
+def qnormalize(q) -> list[float]:
+    """q / |q| as floats (what Rotation.from_quat stores)."""
+    x, y, z, w = (float(c) for c in q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return [x / n, y / n, z / n, w / n]
+
+
+def qrotate(q, v) -> np.ndarray:
+    """R(q) v (3,): the vector v of the rotated frame in the reference frame
+    (Rotation.from_quat(q).apply(v))."""
+    return np.array(qmatrix(qnormalize(q))).reshape(3, 3) @ np.asarray(v, dtype=float)
+
+
+def qexp_many(rotvecs: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N, 4) of the rotation vectors (N, 3), rad (Rotation.from_rotvec)."""
+    r = np.asarray(rotvecs, dtype=float).reshape(-1, 3)
+    h = 0.5 * np.sqrt(np.einsum('ij,ij->i', r, r))
+    # sin(h) / (2 h), its series below 1e-4 rad (error < 1e-17)
+    s = np.where(h > 1e-4, 0.5 * np.sin(h) / np.where(h > 1e-4, h, 1.0), 0.5 - h * h / 12.0)
+    return np.column_stack([r * s[:, None], np.cos(h)])
+
+
+def qmul_many(a, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a (x) b, (N, 4): a (4,) or (N, 4), b (N, 4)."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)

@@ -11,9 +11,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from aist_selfdiag.common.quaternion import qexp, qmul
+from aist_selfdiag.common.quaternion import qconj, qexp, qlog, qmul, qnormalize
 
 
 def rotation_to(q_from: np.ndarray, q_to: np.ndarray) -> tuple[np.ndarray, float]:
@@ -21,7 +20,7 @@ def rotation_to(q_from: np.ndarray, q_to: np.ndarray) -> tuple[np.ndarray, float
 
     q_to = q_from (x) exp(axis angle); for a zero angle the axis is +X by convention.
     """
-    rv = (Rotation.from_quat(q_from).inv() * Rotation.from_quat(q_to)).as_rotvec()
+    rv = np.array(qlog(qmul(qconj(qnormalize(q_from)), qnormalize(q_to))))
     angle = float(np.linalg.norm(rv))
     if angle < 1e-15:
         return np.array([1.0, 0.0, 0.0]), 0.0
@@ -51,9 +50,8 @@ class SlewProfile:
         self.rate = abs(float(rate_rad_s))
         self.accel = abs(float(accel_rad_s2))
         self.t_start = float(t_start)
-        self._r_start = Rotation.from_quat(q_start)
-        self.q_start = self._r_start.as_quat()
-        self._q_start = self.q_start.tolist()  # for the per-call path (_at)
+        self._q_start = qnormalize(q_start)  # for the per-call path (_at)
+        self.q_start = np.array(self._q_start)
         self._axis = self.axis.tolist()
         self._sign = 1.0 if self.angle >= 0.0 else -1.0
         mag = abs(self.angle)
@@ -69,8 +67,7 @@ class SlewProfile:
             self._peak = self.accel * self._t_acc
         self.duration = 2.0 * self._t_acc + self._t_cruise  # s
         self.t_end = self.t_start + self.duration
-        self._r_end = self._r_start * Rotation.from_rotvec(self.axis * self.angle)
-        self.q_end = self._r_end.as_quat()
+        self.q_end = np.array(qmul(self._q_start, qexp(*(self.axis * self.angle).tolist())))
 
     def _profile(self, tau: float) -> tuple[float, float, float]:
         """Magnitude of (angle, rate, acceleration) at tau = t - t_start in [0, duration)."""

@@ -10,10 +10,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from aist_selfdiag.common.nominal import default_inertia
-from aist_selfdiag.common.quaternion import qconj, qlog, qmatrix, qmul
+from aist_selfdiag.common.quaternion import qconj, qlog, qmatrix, qmul, qnormalize
 from aist_selfdiag.common.slew import SlewProfile, rotation_to
 
 
@@ -91,7 +90,7 @@ class AttitudeController:
         """
         # Scalar quaternion algebra (common.quaternion) on the 3-vectors: the same law as
         # scipy's Rotation gives, without its cost per operation.
-        d = qmul(qconj(_unit(q_ref)), _unit(q_meas))  # q_ref^-1 (x) q_meas
+        d = qmul(qconj(qnormalize(q_ref)), qnormalize(q_meas))  # q_ref^-1 (x) q_meas
         dx, dy, dz = qlog(d)
         r = qmatrix(qconj(d))  # the reference vectors into the body frame
         wr0, wr1, wr2 = _rotate(r, omega_ref)
@@ -118,13 +117,6 @@ class AttitudeController:
         elif math.sqrt(dx * dx + dy * dy + dz * dz) < self.params.integral_band_rad:
             self.integral = self.integral + np.array((dx, dy, dz)) * self.period
         return tau
-
-
-def _unit(q) -> list[float]:
-    """q / |q| as floats (as Rotation.from_quat takes a quaternion)."""
-    x, y, z, w = (float(v) for v in q)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    return [x / n, y / n, z / n, w / n]
 
 
 def _rotate(m: tuple[float, ...], v) -> tuple[float, float, float]:
@@ -159,7 +151,7 @@ class ManeuverSequencer:
         q_initial: np.ndarray,
     ) -> None:
         self.t_start = float(t_start)
-        q = Rotation.from_quat(q_hold).as_quat()
+        q = np.array(qnormalize(q_hold))
         t = self.t_start + float(start_delay_s)
         # Each entry: (kind, t0, t1, q_hold or SlewProfile).
         self._segments: list[tuple[str, float, float, object]] = [("hold", -math.inf, t, q)]

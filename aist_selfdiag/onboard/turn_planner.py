@@ -35,8 +35,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from aist_selfdiag.common.quaternion import qexp_many, qmul_many, qnormalize
 from aist_selfdiag.common.slew import SlewProfile
 from aist_selfdiag.onboard.calibration.estimate import CalibrationEstimate
 from aist_selfdiag.onboard.calibration.lsq import LsqCalibrator
@@ -288,8 +288,8 @@ class TurnPlanner:
         t_exp = ts * 1e-9 - tau
         rate = np.abs(_rate(prof, t_exp))
         keep = rate <= s.st_max_rate_rad_s
-        q_st = (Rotation.from_quat(q0) * Rotation.from_rotvec(
-            np.outer(prof.angles(t_exp[keep]), prof.axis))).as_quat()
+        q_st = qmul_many(qnormalize(q0),
+                         qexp_many(np.outer(prof.angles(t_exp[keep]), prof.axis)))
         return {'tg': tg, 'y': y, 'dt': step_ns * 1e-9, 'ts': ts[keep], 'q': q_st}
 
     def decide(self, cal: LsqCalibrator, turns: list[Turn], remaining_s: float = math.inf,

@@ -11,10 +11,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from aist_selfdiag.common.nominal import default_inertia
 from aist_selfdiag.common.orbit import CircularOrbit, body_from_eci, gravity_gradient_torque
+from aist_selfdiag.common.quaternion import qrotate
 
 
 @dataclass(frozen=True)
@@ -270,7 +270,7 @@ class SpacecraftDynamics:
     def angular_momentum_eci(self) -> np.ndarray:
         """Total angular momentum R(q) (J w + A h) in ECI, N m s."""
         h_body = self.inertia @ self.omega + self.wheel_axes @ self.h
-        return Rotation.from_quat(self.q).apply(h_body)
+        return qrotate(self.q, h_body)
 
     def kinetic_energy(self) -> float:
         """Rotational kinetic energy of the body 0.5 w^T J w, J; the wheels' own inertia is

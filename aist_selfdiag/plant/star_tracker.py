@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from aist_selfdiag.common.geometry import boresight_frame
-from aist_selfdiag.common.quaternion import qconj, qexp, qlog, qmul
+from aist_selfdiag.common.quaternion import qconj, qexp, qlog, qmul, qnormalize
 from aist_selfdiag.common.units import ARCSEC
 
 
@@ -30,13 +30,6 @@ class StarTrackerParams:
     latency_s: float = 0.0                # stamp minus exposure mid-time
 
 
-
-
-def _unit(q) -> tuple[float, float, float, float]:
-    """q / |q| as floats (what Rotation.from_quat does to its input)."""
-    x, y, z, w = (float(c) for c in q)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    return x / n, y / n, z / n, w / n
 
 
 def _canonical(q: list[float]) -> list[float]:
@@ -82,7 +75,7 @@ class StarTrackerModel:
         dq = qexp((m00 * z0 + m01 * z1 + m02 * z2) * grow,
                   (m10 * z0 + m11 * z1 + m12 * z2) * grow,
                   (m20 * z0 + m21 * z1 + m22 * z2) * grow)
-        return np.array(_canonical(list(_unit(qmul(_unit(q_true), dq)))))
+        return np.array(_canonical(qnormalize(qmul(qnormalize(q_true), dq))))
 
 
 def rate_and_exposure(q_prev, q_now, period_s: float, latency_s: float
@@ -94,13 +87,13 @@ def rate_and_exposure(q_prev, q_now, period_s: float, latency_s: float
     """
     if q_prev is None:
         return (0.0, 0.0, 0.0), tuple(float(c) for c in q_now)
-    prev = _unit(q_prev)
-    rx, ry, rz = qlog(_unit(qmul(qconj(prev), _unit(q_now))))
+    prev = qnormalize(q_prev)
+    rx, ry, rz = qlog(qnormalize(qmul(qconj(prev), qnormalize(q_now))))
     rate = (rx / period_s, ry / period_s, rz / period_s)
     if latency_s <= 0.0:
         return rate, tuple(float(c) for c in q_now)
     f = 1.0 - latency_s / period_s
-    return rate, _unit(qmul(prev, qexp(rx * f, ry * f, rz * f)))
+    return rate, tuple(qnormalize(qmul(prev, qexp(rx * f, ry * f, rz * f))))
 
 
 def exposure_attitude(q_prev: np.ndarray | None, q_now: np.ndarray, period_s: float,
