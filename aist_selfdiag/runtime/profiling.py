@@ -14,12 +14,14 @@ real-time factors of a profiled run are not figures (scripts/bench.py --profile)
 
 from __future__ import annotations
 
-import cProfile
 import os
-import pstats
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import cProfile
 
 PROFILE_ENV = 'AIST_SELFDIAG_PROFILE'
 
@@ -29,6 +31,8 @@ def start(label: str) -> tuple[cProfile.Profile, Path] | None:
     folder = os.environ.get(PROFILE_ENV)
     if not folder:
         return None
+    import cProfile  # here: a node that is not profiled does not load it
+
     path = Path(folder) / f'{label}-{os.getpid()}.prof'
     path.parent.mkdir(parents=True, exist_ok=True)
     prof = cProfile.Profile(time.thread_time)  # CPU of the loop's thread, not its waits
@@ -63,6 +67,8 @@ def source_group(filename: str) -> str:
 def shares(paths: list[Path]) -> list[tuple[str, float, float]]:
     """(source file, seconds, share of the total) of the own time in the given profiles,
     largest first; built-ins' time goes to their callers' files."""
+    import pstats
+
     stats = pstats.Stats(*[str(p) for p in paths]).stats  # type: ignore[attr-defined]
     seconds: dict[str, float] = defaultdict(float)
     for (filename, _line, _name), (_cc, _nc, tt, _ct, callers) in stats.items():
