@@ -245,9 +245,9 @@ class GraphSession:
 
     def _make_node(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
 
+        from aist_selfdiag.runtime.lean_executor import LeanExecutor
         from aist_selfdiag_msgs.msg import (
             CalibrationResult,
             ManeuverPlan,
@@ -257,7 +257,7 @@ class GraphSession:
             TurnDecision,
         )
 
-        self.node = Node('orchestrator')
+        self.node = Node('orchestrator', start_parameter_services=False)
         self.cmd_pub = self.node.create_publisher(SimCommand, graph.COMMAND_TOPIC,
                                                   graph.CONTROL_QOS)
         self.plan_pub = self.node.create_publisher(ManeuverPlan, '/maneuver/plan',
@@ -272,8 +272,9 @@ class GraphSession:
                                       self.results.append, graph.DATA_QOS)
         self.node.create_subscription(TurnDecision, '/calibration/turn', self._on_turn,
                                       graph.DATA_QOS)
-        self.executor = SingleThreadedExecutor()
-        self.executor.add_node(self.node)
+        # rclpy's executor costs about 0.5 ms of Python per status message at a fast run's
+        # rate; the nodes' lean loop serves these subscriptions (all made above) as well
+        self.executor = LeanExecutor(self.node)
 
     def _on_turn(self, msg) -> None:
         self.turns[from_msg(msg.header.stamp)] = msg
