@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+from bag_factory import IMU, QUATERNION, VECTOR3, Stream, write_streams
 from rosbags.highlevel import AnyReader
 
 from aist_selfdiag.bag.streams import read_streams
@@ -64,3 +66,43 @@ def test_usage_error_is_exit_2():
     proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report.job'],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and 'usage' in proc.stderr
+
+
+def _deserialised(bag, topic: str, kind: str):
+    """(stamps, values) of a topic through rosbags' own deserialisation."""
+    stamps, values = [], []
+    with AnyReader([bag], default_typestore=typestore()) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        for c, _t, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, c.msgtype)
+            stamps.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+            v = {'imu': lambda: m.angular_velocity, 'vector3': lambda: m.vector,
+                 'quaternion': lambda: m.quaternion}[kind]()
+            values.append([v.x, v.y, v.z] + ([v.w] if kind == 'quaternion' else []))
+    return np.array(stamps, dtype=np.int64), np.array(values)
+
+
+def test_arrays_read_in_place_equal_deserialised_messages(quick_seed7, tmp_path):
+    """The stamps and values read from the CDR bytes in place, against rosbags'
+    deserialisation: the run's own bag, and one with frame ids of every padding."""
+    topics = {'/fog/imu': 'imu', '/truth/angular_velocity': 'vector3',
+              '/star_tracker/attitude': 'quaternion'}
+    s = read_streams(quick_seed7.bag, topics)
+    for topic, kind in topics.items():
+        ts, vs = _deserialised(quick_seed7.bag, topic, kind)
+        assert len(ts) > 1000
+        assert np.array_equal(s.get(topic)[0], ts) and np.array_equal(s.get(topic)[1], vs)
+    rng = np.random.default_rng(5)
+    n = 40
+    t = np.arange(1, n + 1, dtype=np.int64) * 100_000_000 + 7
+    frames = ['x' * (k % 11) for k in range(n)]  # the header's padding of every length
+    streams = [Stream('/g', IMU, 'f', t.copy(), rng.normal(size=(n, 3)), t.copy(), frames),
+               Stream('/v', VECTOR3, 'f', t.copy(), rng.normal(size=(n, 3)), t + 1, frames),
+               Stream('/q', QUATERNION, 'f', t.copy(), rng.normal(size=(n, 4)), t + 2, frames)]
+    bag = write_streams(tmp_path / 'odd', streams)
+    kinds = {'/g': 'imu', '/v': 'vector3', '/q': 'quaternion'}
+    s = read_streams(bag, kinds)
+    for topic, kind in kinds.items():
+        ts, vs = _deserialised(bag, topic, kind)
+        assert len(ts) == n
+        assert np.array_equal(s.get(topic)[0], ts) and np.array_equal(s.get(topic)[1], vs)

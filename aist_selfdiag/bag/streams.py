@@ -9,6 +9,17 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 
 from aist_selfdiag.bag.types import typestore
+from aist_selfdiag.runtime.wire import (
+    IMU_ANGULAR_VELOCITY,
+    QUATERNION_STAMPED,
+    VECTOR3_STAMPED,
+    stamped_floats,
+)
+
+# kind -> (message type, its fields read in place from the CDR bytes)
+_IN_PLACE = {'imu': ('sensor_msgs/msg/Imu', IMU_ANGULAR_VELOCITY),
+             'vector3': ('geometry_msgs/msg/Vector3Stamped', VECTOR3_STAMPED),
+             'quaternion': ('geometry_msgs/msg/QuaternionStamped', QUATERNION_STAMPED)}
 
 
 @dataclass
@@ -49,7 +60,21 @@ def read_streams(bag: Path, topics: dict[str, str]) -> Streams:
                 arrays[t] = [np.zeros(n, np.int64),
                              np.zeros((n, 4 if kind == 'quaternion' else 3)), 0]
         deserialize = reader.deserialize
+        # array topics of the expected type: stamp and values read from the bytes in place
+        # (wire.stamped_floats), about ten times cheaper than a deserialised message
+        in_place = {c.id: _IN_PLACE[topics[c.topic]][1] for c in wanted
+                    if c.topic in topics and topics[c.topic] in _IN_PLACE
+                    and c.msgtype == _IN_PLACE[topics[c.topic]][0]}
         for conn, _t, raw in reader.messages(connections=wanted):
+            field = in_place.get(conn.id)
+            if field is not None:
+                got = stamped_floats(raw, field)
+                if got is not None:
+                    acc = arrays[conn.topic]
+                    k = acc[2]
+                    acc[0][k], acc[1][k] = got
+                    acc[2] = k + 1
+                    continue
             msg = deserialize(raw, conn.msgtype)
             topic = conn.topic
             if topic == '/maneuver/phase':

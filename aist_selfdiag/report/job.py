@@ -39,7 +39,6 @@ def own_usage(cpu0: float) -> dict[str, float]:
 
 def build_outputs(out: Path) -> None:
     """report.json, figures/, report.md and the table, from the bag and the run context."""
-    from aist_selfdiag.report.figures import make_figures
     from aist_selfdiag.report.run_report import (
         build_report,
         markdown,
@@ -60,7 +59,11 @@ def build_outputs(out: Path) -> None:
     report['processes'] = {**ctx['processes'], 'report': own_usage(cpu0)}
     (out / 'report.json').write_text(json.dumps(public(report), indent=2))
     drawn = bool(ctx.get('figures', True))
-    figures = make_figures(report, out / 'figures') if drawn else []
+    figures: list = []
+    if drawn:  # matplotlib only then (half a second of imports a campaign run skips)
+        from aist_selfdiag.report.figures import make_figures
+
+        figures = make_figures(report, out / 'figures')
     (out / 'report.md').write_text(markdown(report, figures, out))
     report['processes']['report'] = own_usage(cpu0)
     (out / 'report.json').write_text(json.dumps(public(report), indent=2))
