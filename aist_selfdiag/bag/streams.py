@@ -62,9 +62,11 @@ def read_streams(bag: Path, topics: dict[str, str]) -> Streams:
         deserialize = reader.deserialize
         # array topics of the expected type: stamp and values read from the bytes in place
         # (wire.stamped_floats), about ten times cheaper than a deserialised message
-        in_place = {c.id: _IN_PLACE[topics[c.topic]][1] for c in wanted
-                    if c.topic in topics and topics[c.topic] in _IN_PLACE
-                    and c.msgtype == _IN_PLACE[topics[c.topic]][0]}
+        in_place = {}
+        for c in wanted:
+            msgtype, field = _IN_PLACE.get(topics.get(c.topic), (None, None))
+            if c.msgtype == msgtype:
+                in_place[c.id] = field
         for conn, _t, raw in reader.messages(connections=wanted):
             field = in_place.get(conn.id)
             if field is not None:
