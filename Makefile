@@ -54,9 +54,10 @@ $(REQ_STAMP): requirements.txt | $(PY)
 # setuptools' editable wheels silently drop data_files (ament index marker, package.xml,
 # share/aist_selfdiag/{config,scenarios}), so those are installed into the venv prefix
 # separately; they are copies, refreshed here when a YAML file changes.
+KERNEL_SRCS := $(wildcard aist_selfdiag/onboard/calibration/*.c)
 DATA_SRCS := $(wildcard aist_selfdiag/config/*.yaml aist_selfdiag/config/dds/* \
                          aist_selfdiag/scenarios/*.yaml)
-$(PROJ_STAMP): setup.py setup.cfg package.xml resource/aist_selfdiag $(DATA_SRCS) Makefile $(REQ_STAMP)
+$(PROJ_STAMP): setup.py setup.cfg package.xml resource/aist_selfdiag $(DATA_SRCS) $(KERNEL_SRCS) Makefile $(REQ_STAMP)
 	PYTHONWARNINGS=ignore $(PIP) install --quiet --no-deps --no-build-isolation -e .
 	PYTHONWARNINGS=ignore $(PY) setup.py --quiet install_data --install-dir "$(CURDIR)/$(VENV)"
 	@touch $@
@@ -87,4 +88,5 @@ bench: venv
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+	rm -f aist_selfdiag/onboard/calibration/*.so
 	find . -name __pycache__ -type d -prune -not -path './.git/*' -exec rm -rf {} +

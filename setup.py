@@ -9,7 +9,7 @@ are refreshed only on reinstall.
 
 from glob import glob
 
-from setuptools import find_namespace_packages, setup
+from setuptools import Extension, find_namespace_packages, setup
 
 package_name = "aist_selfdiag"
 # The graph's nodes (aist_selfdiag/runtime/entry.py has one function per node).
@@ -27,6 +27,10 @@ setup(
     package_data={package_name: ["config/*.yaml", "config/dds/*.xml", "config/dds/*.cnf",
                                  "scenarios/*.yaml"]},
     include_package_data=True,
+    # The least squares' per-fix arithmetic, compiled (lsq.py falls back to numpy without it).
+    ext_modules=[Extension(f"{package_name}.onboard.calibration._lsq_kernel",
+                           [f"{package_name}/onboard/calibration/_lsq_kernel.c"],
+                           extra_compile_args=["-O2", "-std=c99", "-ffp-contract=off"])],
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),

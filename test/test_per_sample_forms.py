@@ -82,8 +82,10 @@ def close(a, b, scale=None) -> bool:
 # --- the least-squares filter ---------------------------------------------------------------
 class OldLsq(LsqCalibrator):
     """LsqCalibrator with _step, _steps, _propagate and _update as they were (the running
-    sum _acc per step, einsum and np.outer); _refresh is the current one, which only adds
-    the block of W that the old _propagate does not read."""
+    sum _acc per step, einsum and np.outer); _refresh is the current numpy form, which only
+    adds the block of W that the old _propagate does not read."""
+
+    _refresh = LsqCalibrator._refresh_numpy
 
     def __init__(self, *a, **kw) -> None:
         super().__init__(*a, **kw)

@@ -8,6 +8,8 @@ x-axis -> nominal axis e0_i).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
@@ -17,8 +19,15 @@ def mounting_matrices(nominal_axes: np.ndarray) -> np.ndarray:
     Rule: x = e0_i; y = e0_{i+1 mod 3} with its x-component removed, normalised (if that is
     degenerate, e0_{i+2}, then the body axis least aligned with x); z = x cross y. For the
     identity nominal this is the cyclic choice FOG1 (X, Y, Z), FOG2 (Y, Z, X), FOG3 (Z, X, Y).
+    Read-only: the result is kept per nominal triad (every estimate asks for it).
     """
-    e0 = np.asarray(nominal_axes, dtype=float)
+    e0 = np.ascontiguousarray(nominal_axes, dtype=float)
+    return _mounting_of(e0.tobytes(), e0.shape)
+
+
+@functools.lru_cache(maxsize=64)
+def _mounting_of(e0_bytes: bytes, shape: tuple[int, ...]) -> np.ndarray:
+    e0 = np.frombuffer(e0_bytes).reshape(shape)
     out = np.empty((3, 3, 3))
     for i in range(3):
         x = e0[i] / np.linalg.norm(e0[i])
@@ -30,6 +39,7 @@ def mounting_matrices(nominal_axes: np.ndarray) -> np.ndarray:
                 break
         y = y / ny
         out[i] = np.column_stack([x, y, np.cross(x, y)])
+    out.flags.writeable = False
     return out
 
 

@@ -19,15 +19,13 @@ it says 'done', with the number of messages sent.
 
 from __future__ import annotations
 
-from geometry_msgs.msg import QuaternionStamped
 from rclpy.clock import Clock, ClockType
-from sensor_msgs.msg import Imu
 
 from aist_selfdiag.bag.input import open_bag
 from aist_selfdiag.runtime import graph, wire
 from aist_selfdiag.runtime.config import num
 from aist_selfdiag.runtime.sim_node import SimNode, run_node
-from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand, SimStatus
+from aist_selfdiag_msgs.msg import SimCommand, SimStatus
 
 BURST = 256  # messages published per slice of work between spins
 
@@ -57,29 +55,16 @@ class PlayerNode(SimNode):
         self.running = False
         self.done_sent = False
         self.pub = {
-            'gyro': self.raw_publisher('/fog/imu', Imu),
-            'attitude': self.raw_publisher('/star_tracker/attitude', QuaternionStamped),
+            'gyro': self.publisher('/fog/imu'),
+            'attitude': self.publisher('/star_tracker/attitude'),
         }
         if phase_topic is not None:
-            self.pub['phase'] = self.raw_publisher('/maneuver/phase', ManeuverPhase)
+            self.pub['phase'] = self.publisher('/maneuver/phase')
         self.pub_clock = self.publisher('/clock')
         self._clock = wire.make('rosgraph_msgs/msg/Clock')
         self.create_subscription(SimStatus, graph.STATUS_TOPIC, self.on_status,
                                  graph.CONTROL_QOS)
         self.create_timer(0.5, self.repeat_done, clock=Clock(clock_type=ClockType.STEADY_TIME))
-
-    def raw_publisher(self, name: str, msg_class: type):
-        """Publishes already-serialised CDR bytes, counted."""
-        pub = self.create_publisher(msg_class, name, graph.DATA_QOS)
-        self._pubs[name] = pub
-        self.counts[name] = 0
-        counts = self.counts
-
-        def send(raw: bytes) -> None:
-            pub.publish(raw)
-            counts[name] += 1
-
-        return send
 
     def on_status(self, msg: SimStatus) -> None:
         if msg.node == 'calibrator':

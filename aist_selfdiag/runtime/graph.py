@@ -105,3 +105,5 @@ def expected_subscribers(name: str, nodes: tuple[str, ...]) -> int:
 
 # Replay: the player stands in for the nodes that published the sensor topics.
 REPLAY_NODES: tuple[str, ...] = ('player', 'calibrator')
+# The topics the player replays (the calibrator's inputs; /clock is not one of them).
+REPLAYED_TOPICS: tuple[str, ...] = ('/fog/imu', '/star_tracker/attitude', '/maneuver/phase')

@@ -12,9 +12,10 @@ The rules:
   that publishes it in the graph table is one of the process's nodes. Its subscribers in
   the process take it from here and have no DDS subscription of their own, so nothing
   reaches them twice and a publisher outside the process (there is none in a run) is not
-  heard. Every other topic (``/maneuver/plan`` from the orchestrator, the control topics
-  ``/sim/*``, the replayed topics of the player, ``/clock`` in a replay) goes over DDS as
-  before.
+  heard. In a replay the player stands in for the publishers of the topics it replays
+  (``graph.REPLAYED_TOPICS``), so those are served too when it is in the process. Every
+  other topic (``/maneuver/plan`` from the orchestrator, the control topics ``/sim/*``,
+  ``/clock`` in a replay) goes over DDS as before.
 - **DDS publication.** The DDS publisher of a served topic still exists, so that a reader
   outside the process (the orchestrator on ``/diagnostics`` and ``/calibration/result``, a
   user's ``ros2 topic echo``, a recorder in another process) finds and matches it. A
@@ -62,7 +63,10 @@ class LocalDelivery:
         self._dds: list[tuple[Any, list[bool]]] = []  # (DDS publisher, [reader outside?])
 
     def serves(self, topic: str) -> bool:
-        """Whether the topic's publisher in the graph table is one of this process's nodes."""
+        """Whether the topic's publisher in the graph table is one of this process's nodes
+        (in a replay the player stands in for the publishers of the replayed topics)."""
+        if 'player' in self.nodes and topic in graph.REPLAYED_TOPICS:
+            return True
         try:
             return graph.topic(topic).publisher in self.nodes
         except KeyError:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 from collections import deque
 
 import numpy as np
@@ -29,6 +30,13 @@ from aist_selfdiag.onboard.calibration.estimate import (
     star_tracker_covariance,
 )
 from aist_selfdiag.onboard.noise import RecursiveMoments
+
+try:  # built by `make venv` (setup.py); the numpy forms below are its reference
+    from aist_selfdiag.onboard.calibration import _lsq_kernel as kernel
+except ImportError:
+    kernel = None
+if os.environ.get('AIST_SELFDIAG_LSQ_KERNEL', '1') == '0':  # the numpy forms, for comparison
+    kernel = None
 
 INNOVATION_BATCH = 50  # star-tracker innovations per block update of their moments
 
@@ -135,8 +143,8 @@ class LsqCalibrator:
             self._sig_bi = np.zeros(3)
         self._gm = np.zeros(3)  # the wander's estimate, rad/s
         self._gm_var = self._sig_bi**2  # its stationary variance, (rad/s)^2
-        self._r_st = star_tracker_covariance(st_sigma_cross_rad, st_sigma_about_rad,
-                                             st_boresight_body)
+        self._r_st = np.ascontiguousarray(star_tracker_covariance(
+            st_sigma_cross_rad, st_sigma_about_rad, st_boresight_body))
         unknown = set(prior_sigma or {}) - set(DEFAULT_PRIOR_SIGMA)
         if unknown:
             raise ValueError(f"unknown prior_sigma keys {sorted(unknown)}")
@@ -177,6 +185,8 @@ class LsqCalibrator:
         self._pending: deque[tuple[int, list[float]]] = deque()
         self._p_diag = self._P.reshape(-1)[::NX + 1]  # view of the diagonal of P
         self._phi = np.eye(NX)
+        self._dx = np.zeros(NX)  # the update's error estimate (kernel.update writes it)
+        self._noise = np.zeros((3, 3))
         # Reading partials d reading_i / d p_c = mrow[0, c] + sum_j w_j mrow[1 + j, c], column
         # c belonging to channel c mod 3 (constant: the model is linear in p).
         e0 = sensitive_axes(self.nominal_axes, np.zeros((3, 2)))
@@ -184,7 +194,7 @@ class LsqCalibrator:
         self._mrow = np.zeros((4, 12))
         self._mrow[0, _B] = 1.0
         self._mrow[1:, _S], self._mrow[1:, _M], self._mrow[1:, _N] = e0.T, da.T, db.T
-        self._g0 = e0
+        self._g0 = np.ascontiguousarray(e0)
         self._e0 = e0.ravel().tolist()  # unit nominal axes, rows
         self._lin = np.zeros((9, 12))  # G.ravel() = g0.ravel() + lin @ p
         for i in range(3):
@@ -205,7 +215,7 @@ class LsqCalibrator:
         self._ref = AttitudeRate(self._r_st, reference_window_s)
         # Innovation statistics in the star tracker's frame (formula (11), block form): the
         # measured star-tracker noise is their variance minus the predicted attitude part.
-        self._st_frame = boresight_frame(st_boresight_body)
+        self._st_frame = np.ascontiguousarray(boresight_frame(st_boresight_body))
         self._innovations: list[list[float]] = []
         self._innovation_moments = RecursiveMoments()
         self._predicted_sum = np.zeros(3)
@@ -244,6 +254,20 @@ class LsqCalibrator:
     def _refresh(self) -> None:
         """G^-1, bias, asymmetric factors, transition partials W and gyro noise N for the
         current parameters."""
+        p = self._p
+        if kernel is not None and not self.excluded:
+            noise = np.empty((3, 3))  # a new array: a copy's may share the old one
+            self._gi = list(kernel.refresh(p, self._g0, self._lin, self._mrow, self._arw2,
+                                           self._wfull, noise))
+            self._noise = noise
+            self._b = (p[_B] + self._gm).tolist()
+            self._a = a = p[_A].tolist()
+            self._asym_on = any(v != 0.0 for v in a)
+            return
+        self._refresh_numpy()
+
+    def _refresh_numpy(self) -> None:
+        """_refresh in numpy (any channels excluded; the kernel's reference)."""
         p = self._p
         g = self._g0 + (self._lin @ p[:12]).reshape(3, 3)
         b = (p[_B] + self._gm).tolist()
@@ -307,10 +331,10 @@ class LsqCalibrator:
             self._arw2 = (np.asarray(arw_rad_rt_s, dtype=float) * np.ones(3)) ** 2
         if st_sigma_cross_rad is not None or st_sigma_about_rad is not None:
             cross, about = self.star_tracker_sigma
-            self._r_st = star_tracker_covariance(
+            self._r_st = np.ascontiguousarray(star_tracker_covariance(
                 cross if st_sigma_cross_rad is None else float(st_sigma_cross_rad),
                 about if st_sigma_about_rad is None else float(st_sigma_about_rad),
-                self._st_frame[2])
+                self._st_frame[2]))
             self._ref.set_covariance(self._r_st)
         self._refresh()
 
@@ -384,11 +408,23 @@ class LsqCalibrator:
         span = self._span
         if span <= 0.0:
             return
+        decay = math.exp(-span / self._tau_b)
+        if kernel is not None:
+            kernel.propagate(self._P, self._r_dq, self._acc_r, self._acc_w, self._wfull,
+                             self._noise, self._gm, self._gm_var, decay, span)
+        else:
+            self._propagate_numpy(span, decay)
+        self._acc_r = []
+        self._acc_w = []
+        self._q0 = qmul(self._q0, self._dq)
+        self._dq = [0.0, 0.0, 0.0, 1.0]
+        self._span = 0.0
+
+    def _propagate_numpy(self, span: float, decay: float) -> None:
+        """The covariance step of _propagate in numpy (the kernel's reference)."""
         a = np.array(self._r_dq).reshape(3, 3).T  # attitude-error transition over the span
         # acc[r, c, k] = sum dt R(dq)[r, c] [1, w, |u|][k], as columns 3 k + c
         acc = np.array(self._acc_r).T @ np.array(self._acc_w)
-        self._acc_r = []
-        self._acc_w = []
         y = a @ acc.reshape(3, 3, 7).transpose(0, 2, 1).reshape(3, 21)
         phi = self._phi  # [[a, b], [0, I]]; tau does not enter the propagation
         phi[:3, :3] = a
@@ -396,7 +432,6 @@ class LsqCalibrator:
         # -G^-1[:, i] |u_i|) at once
         phi[:3, 3:19] = y @ self._wfull
         phi[:3, _XG] = phi[:3, 6:9]  # the wander enters as the constant bias does
-        decay = math.exp(-span / self._tau_b)
         phi[19, 19] = phi[20, 20] = phi[21, 21] = decay  # the wander's block (diagonal)
         mbar = y[:, :3]  # span x the mean transition of the gyro noise
         P = self._P
@@ -404,9 +439,6 @@ class LsqCalibrator:
         P[:3, :3] += mbar @ self._noise @ mbar.T / span
         self._p_diag[_XG] += self._gm_var * (1.0 - decay * decay)
         self._gm *= decay
-        self._q0 = qmul(self._q0, self._dq)
-        self._dq = [0.0, 0.0, 0.0, 1.0]
-        self._span = 0.0
 
     # --- measurement -----------------------------------------------------------------------
     def _update(self, q: list[float]) -> None:
@@ -417,24 +449,20 @@ class LsqCalibrator:
         # the attitude the sample shows, tau before the state time: q (x) exp(-w tau)
         pred_inv = qmul(qexp(w[0] * tau, w[1] * tau, w[2] * tau), qconj(self._q0))
         z = qlog(qmul(pred_inv, q))
-        P = self._P
-        wv = np.array(w)
-        zv = np.array(z)
-        ph = P[:, :3] - P[:, _XT, None] * wv  # P H^T, H = [I, 0, -w (tau), 0]
-        hph = ph[:3, :] - wv[:, None] * ph[_XT, :]  # H P H^T
         grow2 = 1.0 + (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * self._inv_wc2
-        f = self._st_frame
+        if kernel is not None:
+            innovation, predicted = kernel.update(self._P, w, z, self._r_st, grow2,
+                                                  self._st_frame, self._dx)
+            dx = self._dx
+        else:
+            innovation, predicted, dx = self._update_numpy(w, z, grow2)
         # formula (11) statistics on the noise scaled back to the rate-free law (R0)
-        self._innovations.append(f @ zv / math.sqrt(grow2))
-        self._predicted_sum += ((f @ hph) * f).sum(axis=1) / grow2  # diag(F HPH^T F^T)
+        self._innovations.append(innovation)
+        self._predicted_sum += predicted  # diag(F HPH^T F^T)
         self._predicted_n += 1
         if len(self._innovations) >= INNOVATION_BATCH:
             self._innovation_moments.update_many(np.array(self._innovations))
             self._innovations = []
-        k = ph @ inv3(hph + self._r_st * grow2)  # gain (NX, 3)
-        dx = k @ zv
-        P -= k @ ph.T
-        P[:] = 0.5 * (P + P.T)
         x, y, zq, w = qmul(self._q0, qexp(*dx[:3].tolist()))
         n = 1.0 / math.sqrt(x * x + y * y + zq * zq + w * w)
         self._q0 = [x * n, y * n, zq * n, w * n]
@@ -446,6 +474,23 @@ class LsqCalibrator:
         self._t_update = self._t_ns
         self._refresh()
         self.updates += 1
+
+    def _update_numpy(self, w: list, z: list, grow2: float) -> tuple:
+        """The update of P in numpy (the kernel's reference): (the innovation in the star
+        tracker's frame, its predicted variance there, both scaled to R0; dx)."""
+        P = self._P
+        wv = np.array(w)
+        zv = np.array(z)
+        ph = P[:, :3] - P[:, _XT, None] * wv  # P H^T, H = [I, 0, -w (tau), 0]
+        hph = ph[:3, :] - wv[:, None] * ph[_XT, :]  # H P H^T
+        f = self._st_frame
+        innovation = f @ zv / math.sqrt(grow2)
+        predicted = ((f @ hph) * f).sum(axis=1) / grow2
+        k = ph @ inv3(hph + self._r_st * grow2)  # gain (NX, 3)
+        dx = k @ zv
+        P -= k @ ph.T
+        P[:] = 0.5 * (P + P.T)
+        return innovation, predicted, dx
 
     def _init(self, t_ns: int, q: list[float]) -> None:
         self._q0 = list(q)

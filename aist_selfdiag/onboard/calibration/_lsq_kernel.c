@@ -1,0 +1,361 @@
+/* The least squares' work at each covariance step and star-tracker update, compiled.
+ *
+ * The same arithmetic as the numpy forms in lsq.py (LsqCalibrator._propagate_numpy,
+ * _update_numpy, _refresh_numpy), on the 22-state covariance and the calibration model,
+ * in one call each instead of some fifty numpy calls of 22 x 22 and smaller arrays
+ * (whose call overhead, not their arithmetic, is what those cost). test/test_lsq_kernel.py
+ * checks every function against its numpy form. All arrays are C-contiguous float64.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#define NX 22   /* error states */
+#define XT 15   /* state index of the time offset */
+#define XG 19   /* first state index of the bias wander */
+#define NW 16   /* columns of the transition partials W (21 x 16) */
+
+/* A float64 buffer of exactly n values (writable if asked). */
+static int get_doubles(PyObject *o, Py_buffer *v, Py_ssize_t n, int writable,
+                       const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(o, v, flags) < 0)
+        return -1;
+    const char *fmt = v->format ? v->format : "B";
+    size_t lf = strlen(fmt);
+    if (v->itemsize != 8 || lf == 0 || fmt[lf - 1] != 'd' || v->len != n * 8) {
+        PyBuffer_Release(v);
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd contiguous float64 values", name, n);
+        return -1;
+    }
+    return 0;
+}
+
+/* n floats from a sequence (list or tuple) of numbers. */
+static int seq_doubles(PyObject *o, double *out, Py_ssize_t n, const char *name)
+{
+    PyObject *f = PySequence_Fast(o, name);
+    if (f == NULL)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(f) != n) {
+        Py_DECREF(f);
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd values", name, n);
+        return -1;
+    }
+    PyObject **items = PySequence_Fast_ITEMS(f);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        out[i] = PyFloat_AsDouble(items[i]);
+        if (out[i] == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(f);
+            return -1;
+        }
+    }
+    Py_DECREF(f);
+    return 0;
+}
+
+/* The inverse of a 3 x 3 matrix by its adjugate, as estimate.inv3 (the same operations). */
+static void inv3(const double *m, double *out)
+{
+    double a = m[0], b = m[1], c = m[2], d = m[3], e = m[4], f = m[5];
+    double g = m[6], h = m[7], i = m[8];
+    double c0 = e * i - f * h, c1 = f * g - d * i, c2 = d * h - e * g;
+    double r = 1.0 / (a * c0 + b * c1 + c * c2);
+    out[0] = c0 * r; out[1] = (c * h - b * i) * r; out[2] = (b * f - c * e) * r;
+    out[3] = c1 * r; out[4] = (a * i - c * g) * r; out[5] = (c * d - a * f) * r;
+    out[6] = c2 * r; out[7] = (b * g - a * h) * r; out[8] = (a * e - b * d) * r;
+}
+
+PyDoc_STRVAR(propagate_doc,
+"propagate(P, r_dq, acc_r, acc_w, wfull, noise, gm, gm_var, decay, span)\n\n"
+"The covariance step of LsqCalibrator._propagate, in place: P <- phi P phi^T plus the\n"
+"gyro angle noise over the span (s) and the bias wander's, gm <- decay gm.\n"
+"r_dq: R(dq) (9,), row-major; acc_r, acc_w: the accumulated terms, sequences of 9 and 7\n"
+"floats each; wfull (21, 16), noise (3, 3) rad^2/s, gm (3,) rad/s, gm_var (3,).");
+
+static PyObject *propagate(PyObject *self, PyObject *args)
+{
+    PyObject *o_p, *o_rdq, *o_accr, *o_accw, *o_w, *o_noise, *o_gm, *o_gmv;
+    double decay, span;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOdd", &o_p, &o_rdq, &o_accr, &o_accw, &o_w,
+                          &o_noise, &o_gm, &o_gmv, &decay, &span))
+        return NULL;
+    double rdq[9];
+    if (seq_doubles(o_rdq, rdq, 9, "r_dq") < 0)
+        return NULL;
+    PyObject *fr = PySequence_Fast(o_accr, "acc_r");
+    if (fr == NULL)
+        return NULL;
+    PyObject *fw = PySequence_Fast(o_accw, "acc_w");
+    if (fw == NULL) {
+        Py_DECREF(fr);
+        return NULL;
+    }
+    Py_buffer bp = {0}, bw = {0}, bn = {0}, bg = {0}, bv = {0};
+    int got = 0;
+    PyObject *result = NULL;
+    Py_ssize_t nt = PySequence_Fast_GET_SIZE(fr);
+    if (PySequence_Fast_GET_SIZE(fw) != nt) {
+        PyErr_SetString(PyExc_ValueError, "acc_r and acc_w differ in length");
+        goto done;
+    }
+    if (get_doubles(o_p, &bp, NX * NX, 1, "P") < 0) goto done;
+    got = 1;
+    if (get_doubles(o_w, &bw, 21 * NW, 0, "wfull") < 0) goto done;
+    got = 2;
+    if (get_doubles(o_noise, &bn, 9, 0, "noise") < 0) goto done;
+    got = 3;
+    if (get_doubles(o_gm, &bg, 3, 1, "gm") < 0) goto done;
+    got = 4;
+    if (get_doubles(o_gmv, &bv, 3, 0, "gm_var") < 0) goto done;
+    got = 5;
+    double *P = bp.buf;
+    const double *W = bw.buf, *N = bn.buf, *gv = bv.buf;
+    double *gm = bg.buf;
+
+    /* acc[r c, k] = sum over the terms of dt R(dq)[r, c] [1, w, |u|][k] */
+    double acc[9][7];
+    memset(acc, 0, sizeof acc);
+    PyObject **ir = PySequence_Fast_ITEMS(fr), **iw = PySequence_Fast_ITEMS(fw);
+    for (Py_ssize_t n = 0; n < nt; n++) {
+        double r9[9], w7[7];
+        if (seq_doubles(ir[n], r9, 9, "acc_r item") < 0 ||
+            seq_doubles(iw[n], w7, 7, "acc_w item") < 0)
+            goto done;
+        for (int i = 0; i < 9; i++)
+            for (int k = 0; k < 7; k++)
+                acc[i][k] += r9[i] * w7[k];
+    }
+    /* a = R(dq)^T; y = a M with M[r, 3 k + c] = acc[3 r + c, k] */
+    double a[3][3], y[3][21];
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++)
+            a[r][c] = rdq[3 * c + r];
+    for (int i = 0; i < 3; i++)
+        for (int k = 0; k < 7; k++)
+            for (int c = 0; c < 3; c++) {
+                double s = 0.0;
+                for (int r = 0; r < 3; r++)
+                    s += a[i][r] * acc[3 * r + c][k];
+                y[i][3 * k + c] = s;
+            }
+    /* the top rows of phi: [a, y W, (y W)[:, 3:6]]; below them diag(1, ..., decay) */
+    double top[3][NX];
+    for (int i = 0; i < 3; i++) {
+        for (int c = 0; c < 3; c++)
+            top[i][c] = a[i][c];
+        for (int c = 0; c < NW; c++) {
+            double s = 0.0;
+            for (int j = 0; j < 21; j++)
+                s += y[i][j] * W[j * NW + c];
+            top[i][3 + c] = s;
+        }
+        for (int c = 0; c < 3; c++)
+            top[i][XG + c] = top[i][6 + c];
+    }
+    double d[NX];
+    for (int k = 0; k < NX; k++)
+        d[k] = k < XG ? 1.0 : decay;
+    /* U = top P (3 x 22), from P before the step */
+    double U[3][NX];
+    for (int i = 0; i < 3; i++)
+        for (int l = 0; l < NX; l++) {
+            double s = 0.0;
+            for (int k = 0; k < NX; k++)
+                s += top[i][k] * P[k * NX + l];
+            U[i][l] = s;
+        }
+    /* mbar N mbar^T / span, mbar = y[:, :3] */
+    double mn[3][3], q[3][3];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double s = 0.0;
+            for (int k = 0; k < 3; k++)
+                s += y[i][k] * N[3 * k + j];
+            mn[i][j] = s;
+        }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double s = 0.0;
+            for (int k = 0; k < 3; k++)
+                s += mn[i][k] * y[j][k];
+            q[i][j] = s / span;
+        }
+    for (int i = 3; i < NX; i++)
+        for (int j = 3; j < NX; j++)
+            P[i * NX + j] *= d[i] * d[j];
+    for (int i = 0; i < 3; i++)
+        for (int j = 3; j < NX; j++)
+            P[i * NX + j] = P[j * NX + i] = U[i][j] * d[j];
+    for (int i = 0; i < 3; i++)  /* the upper triangle, mirrored: P stays symmetric */
+        for (int j = i; j < 3; j++) {
+            double s = 0.0;
+            for (int l = 0; l < NX; l++)
+                s += U[i][l] * top[j][l];
+            P[i * NX + j] = P[j * NX + i] = s + q[i][j];
+        }
+    for (int i = 0; i < 3; i++) {
+        P[(XG + i) * NX + XG + i] += gv[i] * (1.0 - decay * decay);
+        gm[i] *= decay;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    if (got >= 5) PyBuffer_Release(&bv);
+    if (got >= 4) PyBuffer_Release(&bg);
+    if (got >= 3) PyBuffer_Release(&bn);
+    if (got >= 2) PyBuffer_Release(&bw);
+    if (got >= 1) PyBuffer_Release(&bp);
+    Py_DECREF(fr);
+    Py_DECREF(fw);
+    return result;
+}
+
+PyDoc_STRVAR(update_doc,
+"update(P, w, z, r_st, grow2, f, dx) -> (f z / sqrt(grow2), diag(f HPH^T f^T) / grow2)\n\n"
+"The star-tracker update of LsqCalibrator._update, in place: H = [I, 0, -w (tau), 0],\n"
+"R = r_st grow2; P <- sym(P - K P H^T^T) and dx (22,) <- K z. w: the body rate over the\n"
+"lag (3,) rad/s; z: the attitude residual (3,) rad; f: the star tracker's frame (3, 3).\n"
+"Returns the innovation in that frame on the rate-free noise law and the predicted\n"
+"attitude variance there (formula (11) statistics), 3 floats each.");
+
+static PyObject *update(PyObject *self, PyObject *args)
+{
+    PyObject *o_p, *o_w, *o_z, *o_r, *o_f, *o_dx;
+    double grow2;
+    if (!PyArg_ParseTuple(args, "OOOOdOO", &o_p, &o_w, &o_z, &o_r, &grow2, &o_f, &o_dx))
+        return NULL;
+    double w[3], z[3];
+    if (seq_doubles(o_w, w, 3, "w") < 0 || seq_doubles(o_z, z, 3, "z") < 0)
+        return NULL;
+    Py_buffer bp = {0}, br = {0}, bf = {0}, bd = {0};
+    int got = 0;
+    PyObject *result = NULL;
+    if (get_doubles(o_p, &bp, NX * NX, 1, "P") < 0) goto done;
+    got = 1;
+    if (get_doubles(o_r, &br, 9, 0, "r_st") < 0) goto done;
+    got = 2;
+    if (get_doubles(o_f, &bf, 9, 0, "f") < 0) goto done;
+    got = 3;
+    if (get_doubles(o_dx, &bd, NX, 1, "dx") < 0) goto done;
+    got = 4;
+    double *P = bp.buf, *dx = bd.buf;
+    const double *R = br.buf, *F = bf.buf;
+
+    double ph[NX][3], hph[9], s[9], si[9], k[NX][3];
+    for (int i = 0; i < NX; i++)
+        for (int c = 0; c < 3; c++)
+            ph[i][c] = P[i * NX + c] - P[i * NX + XT] * w[c];
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++) {
+            hph[3 * r + c] = ph[r][c] - w[r] * ph[XT][c];
+            s[3 * r + c] = hph[3 * r + c] + R[3 * r + c] * grow2;
+        }
+    inv3(s, si);
+    for (int i = 0; i < NX; i++) {
+        double acc = 0.0;
+        for (int c = 0; c < 3; c++) {
+            k[i][c] = ph[i][0] * si[c] + ph[i][1] * si[3 + c] + ph[i][2] * si[6 + c];
+            acc += k[i][c] * z[c];
+        }
+        dx[i] = acc;
+    }
+    for (int i = 0; i < NX; i++)
+        for (int j = 0; j < NX; j++)
+            P[i * NX + j] -= k[i][0] * ph[j][0] + k[i][1] * ph[j][1] + k[i][2] * ph[j][2];
+    for (int i = 0; i < NX; i++)
+        for (int j = i + 1; j < NX; j++) {
+            double v = 0.5 * (P[i * NX + j] + P[j * NX + i]);
+            P[i * NX + j] = P[j * NX + i] = v;
+        }
+    double root = sqrt(grow2), innov[3], pred[3];
+    for (int i = 0; i < 3; i++) {
+        innov[i] = (F[3 * i] * z[0] + F[3 * i + 1] * z[1] + F[3 * i + 2] * z[2]) / root;
+        double acc = 0.0;
+        for (int j = 0; j < 3; j++) {
+            double fh = F[3 * i] * hph[j] + F[3 * i + 1] * hph[3 + j] + F[3 * i + 2] * hph[6 + j];
+            acc += fh * F[3 * i + j];
+        }
+        pred[i] = acc / grow2;
+    }
+    result = Py_BuildValue("(ddd)(ddd)", innov[0], innov[1], innov[2],
+                           pred[0], pred[1], pred[2]);
+done:
+    if (got >= 4) PyBuffer_Release(&bd);
+    if (got >= 3) PyBuffer_Release(&bf);
+    if (got >= 2) PyBuffer_Release(&br);
+    if (got >= 1) PyBuffer_Release(&bp);
+    return result;
+}
+
+PyDoc_STRVAR(refresh_doc,
+"refresh(p, g0, lin, mrow, arw2, wfull, noise) -> G^-1 as 9 floats (row-major)\n\n"
+"The parameter-dependent quantities of LsqCalibrator._refresh with no channel excluded:\n"
+"G = g0 + lin p[:12] (3, 3), the transition partials written into wfull (21, 16) (the\n"
+"blocks -G^-1 M_m and the asymmetric factors' -G^-1[:, i]) and noise (3, 3) <-\n"
+"G^-1 diag(arw2) G^-T, rad^2/s. p (16,), g0 (9,), lin (9, 12), mrow (4, 12), arw2 (3,).");
+
+static PyObject *refresh(PyObject *self, PyObject *args)
+{
+    PyObject *o_p, *o_g0, *o_lin, *o_m, *o_a, *o_w, *o_n;
+    if (!PyArg_ParseTuple(args, "OOOOOOO", &o_p, &o_g0, &o_lin, &o_m, &o_a, &o_w, &o_n))
+        return NULL;
+    Py_buffer b[7];
+    PyObject *objs[7] = {o_p, o_g0, o_lin, o_m, o_a, o_w, o_n};
+    const Py_ssize_t sizes[7] = {16, 9, 9 * 12, 4 * 12, 3, 21 * NW, 9};
+    const int writable[7] = {0, 0, 0, 0, 0, 1, 1};
+    const char *names[7] = {"p", "g0", "lin", "mrow", "arw2", "wfull", "noise"};
+    int got = 0;
+    PyObject *result = NULL;
+    for (; got < 7; got++)
+        if (get_doubles(objs[got], &b[got], sizes[got], writable[got], names[got]) < 0)
+            goto done;
+    const double *p = b[0].buf, *g0 = b[1].buf, *lin = b[2].buf, *mrow = b[3].buf;
+    const double *arw2 = b[4].buf;
+    double *W = b[5].buf, *N = b[6].buf;
+    double g[9], gi[9];
+    for (int r = 0; r < 9; r++) {
+        double s = 0.0;
+        for (int c = 0; c < 12; c++)
+            s += lin[12 * r + c] * p[c];
+        g[r] = g0[r] + s;
+    }
+    inv3(g, gi);
+    for (int m = 0; m < 4; m++)
+        for (int j = 0; j < 3; j++)
+            for (int c = 0; c < 12; c++)
+                W[(3 * m + j) * NW + c] = (-gi[3 * j + c % 3]) * mrow[12 * m + c];
+    for (int i = 0; i < 3; i++)
+        for (int c = 0; c < 3; c++)
+            W[(12 + 3 * i + c) * NW + 13 + i] = -gi[3 * c + i];
+    for (int r = 0; r < 3; r++)
+        for (int s = 0; s < 3; s++)
+            N[3 * r + s] = gi[3 * r] * arw2[0] * gi[3 * s] + gi[3 * r + 1] * arw2[1] * gi[3 * s + 1]
+                           + gi[3 * r + 2] * arw2[2] * gi[3 * s + 2];
+    result = Py_BuildValue("(ddddddddd)", gi[0], gi[1], gi[2], gi[3], gi[4], gi[5],
+                           gi[6], gi[7], gi[8]);
+done:
+    while (got-- > 0)
+        PyBuffer_Release(&b[got]);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"propagate", propagate, METH_VARARGS, propagate_doc},
+    {"update", update, METH_VARARGS, update_doc},
+    {"refresh", refresh, METH_VARARGS, refresh_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_lsq_kernel",
+    "The least squares' covariance step, update and refresh, compiled (see lsq.py).",
+    -1, methods,
+};
+
+PyMODINIT_FUNC PyInit__lsq_kernel(void)
+{
+    return PyModule_Create(&module);
+}
