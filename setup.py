@@ -27,9 +27,9 @@ setup(
     package_data={package_name: ["config/*.yaml", "config/dds/*.xml", "config/dds/*.cnf",
                                  "scenarios/*.yaml"]},
     include_package_data=True,
-    # The least squares' per-fix arithmetic, compiled (lsq.py falls back to numpy without it).
-    ext_modules=[Extension(f"{package_name}.onboard.calibration._lsq_kernel",
-                           [f"{package_name}/onboard/calibration/_lsq_kernel.c"],
+    # The calibrators' per-fix arithmetic, compiled (onboard/calibration/kernel.py).
+    ext_modules=[Extension(f"{package_name}.onboard.calibration._kernel",
+                           [f"{package_name}/onboard/calibration/_kernel.c"],
                            extra_compile_args=["-O2", "-std=c99", "-ffp-contract=off"])],
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),

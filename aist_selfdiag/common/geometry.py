@@ -74,10 +74,19 @@ def axis_partials(
 def boresight_frame(boresight_body: np.ndarray) -> np.ndarray:
     """Rows u1, u2, b: an orthonormal right-handed frame with b the unit boresight.
 
-    u1 = b x (body axis least aligned with b), normalised; u2 = b x u1.
+    u1 = b x (body axis least aligned with b), normalised; u2 = b x u1. Read-only: the
+    result is kept per boresight (the noise levels' updates ask for it again and again).
     """
-    b = np.asarray(boresight_body, dtype=float)
+    b = np.ascontiguousarray(boresight_body, dtype=float)
+    return _boresight_frame_of(b.tobytes())
+
+
+@functools.lru_cache(maxsize=64)
+def _boresight_frame_of(b_bytes: bytes) -> np.ndarray:
+    b = np.frombuffer(b_bytes)
     b = b / np.linalg.norm(b)
     u1 = np.cross(b, np.eye(3)[np.argmin(np.abs(b))])
     u1 = u1 / np.linalg.norm(u1)
-    return np.vstack([u1, np.cross(b, u1), b])
+    out = np.vstack([u1, np.cross(b, u1), b])
+    out.flags.writeable = False
+    return out

@@ -771,11 +771,12 @@ class CalibratorNode(SimNode):
                 '' if last is None else f'; last dropout {_time(last.onset_ns)}-'
                                         f'{_time(last.end_ns)} s')
         t_valid = self.faults.last_valid_ns
+        sigma_in_use = self.lsq.star_tracker_sigma
         values = {
             'last_valid_s': '' if t_valid is None else _time(t_valid),
             'dropouts': len(self.faults.dropouts),
-            'sigma_cross_in_use_arcsec': self.lsq.star_tracker_sigma[0] / ARCSEC,
-            'sigma_about_in_use_arcsec': self.lsq.star_tracker_sigma[1] / ARCSEC,
+            'sigma_cross_in_use_arcsec': sigma_in_use[0] / ARCSEC,
+            'sigma_about_in_use_arcsec': sigma_in_use[1] / ARCSEC,
             'dropout_last_valid_s': '' if last is None else _time(last.onset_ns),
             'dropout_detected_s': '' if last is None else _time(last.detected_ns),
             'dropout_end_s': '' if last is None or last.end_ns is None else _time(last.end_ns),

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 from collections import deque
 
 import numpy as np
@@ -20,6 +19,7 @@ from aist_selfdiag.common.geometry import (
     sensitive_axes,
 )
 from aist_selfdiag.common.quaternion import check_quaternion, qconj, qexp, qlog, qmatrix, qmul
+from aist_selfdiag.onboard.calibration import kernel
 from aist_selfdiag.onboard.calibration.estimate import (
     DEFAULT_PRIOR_SIGMA,
     AttitudeRate,
@@ -30,13 +30,6 @@ from aist_selfdiag.onboard.calibration.estimate import (
     star_tracker_covariance,
 )
 from aist_selfdiag.onboard.noise import RecursiveMoments
-
-try:  # built by `make venv` (setup.py); the numpy forms below are its reference
-    from aist_selfdiag.onboard.calibration import _lsq_kernel as kernel
-except ImportError:
-    kernel = None
-if os.environ.get('AIST_SELFDIAG_LSQ_KERNEL', '1') == '0':  # the numpy forms, for comparison
-    kernel = None
 
 INNOVATION_BATCH = 50  # star-tracker innovations per block update of their moments
 
@@ -255,10 +248,11 @@ class LsqCalibrator:
         """G^-1, bias, asymmetric factors, transition partials W and gyro noise N for the
         current parameters."""
         p = self._p
-        if kernel is not None and not self.excluded:
-            noise = np.empty((3, 3))  # a new array: a copy's may share the old one
-            self._gi = list(kernel.refresh(p, self._g0, self._lin, self._mrow, self._arw2,
-                                           self._wfull, noise))
+        compiled = kernel.compiled
+        if compiled is not None and not self.excluded:
+            noise = np.empty((3, 3))
+            self._gi = list(compiled.refresh(p, self._g0, self._lin, self._mrow, self._arw2,
+                                             self._wfull, noise))
             self._noise = noise
             self._b = (p[_B] + self._gm).tolist()
             self._a = a = p[_A].tolist()
@@ -409,9 +403,10 @@ class LsqCalibrator:
         if span <= 0.0:
             return
         decay = math.exp(-span / self._tau_b)
-        if kernel is not None:
-            kernel.propagate(self._P, self._r_dq, self._acc_r, self._acc_w, self._wfull,
-                             self._noise, self._gm, self._gm_var, decay, span)
+        compiled = kernel.compiled
+        if compiled is not None:
+            compiled.propagate(self._P, self._r_dq, self._acc_r, self._acc_w, self._wfull,
+                               self._noise, self._gm, self._gm_var, decay, span)
         else:
             self._propagate_numpy(span, decay)
         self._acc_r = []
@@ -450,9 +445,10 @@ class LsqCalibrator:
         pred_inv = qmul(qexp(w[0] * tau, w[1] * tau, w[2] * tau), qconj(self._q0))
         z = qlog(qmul(pred_inv, q))
         grow2 = 1.0 + (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * self._inv_wc2
-        if kernel is not None:
-            innovation, predicted = kernel.update(self._P, w, z, self._r_st, grow2,
-                                                  self._st_frame, self._dx)
+        compiled = kernel.compiled
+        if compiled is not None:
+            innovation, predicted = compiled.update(self._P, w, z, self._r_st, grow2,
+                                                    self._st_frame, self._dx)
             dx = self._dx
         else:
             innovation, predicted, dx = self._update_numpy(w, z, grow2)

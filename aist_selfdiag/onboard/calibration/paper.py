@@ -97,6 +97,7 @@ from aist_selfdiag.common.geometry import (
     mounting_matrices,
 )
 from aist_selfdiag.common.quaternion import check_quaternion, qconj, qexp, qlog, qmul
+from aist_selfdiag.onboard.calibration import kernel
 from aist_selfdiag.onboard.calibration.estimate import (
     DEFAULT_PRIOR_SIGMA,
     CalibrationEstimate,
@@ -425,10 +426,13 @@ class PaperCalibrator:
                 for d in self._u:
                     qg = qmul(qg, qexp(*d))
                 r = r + (np.array([ux, uy, uz]) - np.array(qlog(qg)))
-            jr_inv, jl_inv = rotvec_jacobians(r)
-            prev.j_out = -jl_inv
-            m = prev.j_out + prev.j_in
-            prev.p = prev.p_prev + m @ self._r_st @ m.T
+            compiled = kernel.compiled
+            if compiled is not None:
+                jr_inv, prev.j_out, prev.p = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+                compiled.anchor(r, prev.j_in, prev.p_prev, self._r_st, jr_inv, prev.j_out,
+                                prev.p)
+            else:
+                jr_inv = self._anchor_numpy(prev, r)
             a = _Anchor(t_ns, q, theta, self._n, prev.phi + r, jr_inv, prev.p,
                         prev.breaks + int(broken))
         self._u, self._prev = [], a
@@ -439,6 +443,15 @@ class PaperCalibrator:
             iv.take(a)
         self._t_last_anchor = t_ns
         self._close_passed()
+
+    def _anchor_numpy(self, prev: _Anchor, r: np.ndarray) -> np.ndarray:
+        """The previous anchor's j_out and p for the step r (rad) to this one, in numpy (the
+        kernel's reference); returns this anchor's j_in."""
+        jr_inv, jl_inv = rotvec_jacobians(r)
+        prev.j_out = -jl_inv
+        m = prev.j_out + prev.j_in
+        prev.p = prev.p_prev + m @ self._r_st @ m.T
+        return jr_inv
 
     def _integrate(self, y: list[float], f: float) -> None:
         """Adds f seconds of the reading y to Theta and to the gyro step since the anchor."""

@@ -1,10 +1,11 @@
-/* The least squares' work at each covariance step and star-tracker update, compiled.
+/* The calibrators' work at each star-tracker fix, compiled.
  *
  * The same arithmetic as the numpy forms in lsq.py (LsqCalibrator._propagate_numpy,
- * _update_numpy, _refresh_numpy), on the 22-state covariance and the calibration model,
- * in one call each instead of some fifty numpy calls of 22 x 22 and smaller arrays
- * (whose call overhead, not their arithmetic, is what those cost). test/test_lsq_kernel.py
- * checks every function against its numpy form. All arrays are C-contiguous float64.
+ * _update_numpy, _refresh_numpy) on the 22-state covariance and the calibration model,
+ * and in paper.py (PaperCalibrator._anchor_numpy) on the reference chain's 3 x 3 terms:
+ * one call each instead of some sixty numpy calls on small arrays, whose call overhead,
+ * not their arithmetic, is what those cost. test/test_calibration_kernel.py checks every
+ * function against its numpy form. All arrays are C-contiguous float64.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -342,7 +343,69 @@ done:
     return result;
 }
 
+PyDoc_STRVAR(anchor_doc,
+"anchor(r, j_in, p_prev, r_st, jr_inv, j_out, p)\n\n"
+"The reference chain's terms at a star-tracker anchor (PaperCalibrator._anchor): for the\n"
+"step r (3,) rad from the previous anchor, writes J_r^-1(r) into jr_inv, -J_l^-1(r) (the\n"
+"previous anchor's j_out) into j_out and p_prev + m r_st m^T, m = j_out + j_in, into p\n"
+"(the previous anchor's p); j_in, p_prev: the previous anchor's, (3, 3); r_st (3, 3) rad^2.");
+
+static PyObject *anchor(PyObject *self, PyObject *args)
+{
+    PyObject *o_r, *objs[6];
+    if (!PyArg_ParseTuple(args, "OOOOOOO", &o_r, &objs[0], &objs[1], &objs[2], &objs[3],
+                          &objs[4], &objs[5]))
+        return NULL;
+    double r[3];
+    if (seq_doubles(o_r, r, 3, "r") < 0)
+        return NULL;
+    Py_buffer b[6];
+    const int writable[6] = {0, 0, 0, 1, 1, 1};
+    const char *names[6] = {"j_in", "p_prev", "r_st", "jr_inv", "j_out", "p"};
+    int got = 0;
+    PyObject *result = NULL;
+    for (; got < 6; got++)
+        if (get_doubles(objs[got], &b[got], 9, writable[got], names[got]) < 0)
+            goto done;
+    const double *j_in = b[0].buf, *p_prev = b[1].buf, *rst = b[2].buf;
+    double *jr = b[3].buf, *jo = b[4].buf, *p = b[5].buf;
+    /* rotvec_jacobians(r): I +- [r]x / 2 + c [r]x^2 */
+    double x = r[0], y = r[1], z = r[2];
+    double th2 = x * x + y * y + z * z, th = sqrt(th2), c;
+    if (th < 1e-4)
+        c = 1.0 / 12.0 + th2 / 720.0;
+    else
+        c = 1.0 / th2 - (1.0 + cos(th)) / (2.0 * th * sin(th));
+    const double hk[9] = {0.0, -0.5 * z, 0.5 * y, 0.5 * z, 0.0, -0.5 * x,
+                          -0.5 * y, 0.5 * x, 0.0};
+    const double k2[9] = {(x * x - th2) * c, x * y * c, x * z * c,
+                          x * y * c, (y * y - th2) * c, y * z * c,
+                          x * z * c, y * z * c, (z * z - th2) * c};
+    double m[9], t[9];
+    for (int i = 0; i < 9; i++) {
+        double eye = (i % 4 == 0) ? 1.0 : 0.0;
+        jr[i] = eye + hk[i] + k2[i];
+        jo[i] = -(eye - hk[i] + k2[i]);
+        m[i] = jo[i] + j_in[i];
+    }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            t[3 * i + j] = m[3 * i] * rst[j] + m[3 * i + 1] * rst[3 + j]
+                           + m[3 * i + 2] * rst[6 + j];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            p[3 * i + j] = p_prev[3 * i + j] + (t[3 * i] * m[3 * j] + t[3 * i + 1] * m[3 * j + 1]
+                                                + t[3 * i + 2] * m[3 * j + 2]);
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    while (got-- > 0)
+        PyBuffer_Release(&b[got]);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"anchor", anchor, METH_VARARGS, anchor_doc},
     {"propagate", propagate, METH_VARARGS, propagate_doc},
     {"update", update, METH_VARARGS, update_doc},
     {"refresh", refresh, METH_VARARGS, refresh_doc},
@@ -350,12 +413,12 @@ static PyMethodDef methods[] = {
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_lsq_kernel",
-    "The least squares' covariance step, update and refresh, compiled (see lsq.py).",
+    PyModuleDef_HEAD_INIT, "_kernel",
+    "The calibrators' work at each star-tracker fix, compiled (see kernel.py).",
     -1, methods,
 };
 
-PyMODINIT_FUNC PyInit__lsq_kernel(void)
+PyMODINIT_FUNC PyInit__kernel(void)
 {
     return PyModule_Create(&module);
 }

@@ -1,4 +1,5 @@
-"""The least squares' compiled kernel (_lsq_kernel.c) against its numpy forms in lsq.py.
+"""The calibrators' compiled kernels (_kernel.c) against their numpy forms in lsq.py and
+paper.py.
 
 Each kernel function is checked against the numpy form on random states (1e-12 relative:
 the same arithmetic, differing only in the order of a few sums), and a whole run of the
@@ -13,12 +14,13 @@ import copy
 
 import numpy as np
 import pytest
-from test_block_forms import NEW_STATES, _run, lsq
+from test_block_forms import NEW_STATES, _run, assert_estimates_equal, events, feed, lsq, paper
 
-from aist_selfdiag.onboard.calibration import lsq as lsq_module
+from aist_selfdiag.onboard.calibration import kernel as kernel_module
 from aist_selfdiag.onboard.calibration.lsq import NX
+from aist_selfdiag.onboard.calibration.paper import _Anchor
 
-kernel = lsq_module.kernel
+kernel = kernel_module.compiled
 TIGHT = 1e-12
 REL = 1e-9
 
@@ -136,7 +138,7 @@ def test_a_whole_run_equals_the_numpy_run(options, exclude_at_s, monkeypatch):
         return cal
 
     with_kernel = feed()
-    monkeypatch.setattr(lsq_module, 'kernel', None)
+    monkeypatch.setattr(kernel_module, 'compiled', None)
     numpy_only = feed()
     assert with_kernel.updates == numpy_only.updates > 300
     a, b = with_kernel.estimate(), numpy_only.estimate()
@@ -146,6 +148,52 @@ def test_a_whole_run_equals_the_numpy_run(options, exclude_at_s, monkeypatch):
         assert _close(getattr(b, name), getattr(a, name), REL), name
     assert _close(numpy_only._P, with_kernel._P, REL)
     assert _close(numpy_only.attitude, with_kernel.attitude, REL)
+
+
+@pytest.mark.skipif(kernel is None, reason='kernel not built')
+@pytest.mark.parametrize('seed', [1, 2, 3])
+@pytest.mark.parametrize('angle', [1e-6, 3e-3, 0.5])  # either side of the series' 1e-4
+def test_anchor_equals_the_numpy_form(seed, angle):
+    rng = np.random.default_rng(seed)
+    est = paper()
+    r = rng.normal(size=3)
+    r *= angle / np.linalg.norm(r)
+    j_in = rng.normal(size=(3, 3))
+    p_prev = rng.normal(size=(3, 3))
+    p_prev = p_prev @ p_prev.T
+    prev = _Anchor(0, [0.0, 0.0, 0.0, 1.0], np.zeros(3), 0, np.zeros(3), j_in, p_prev, 0)
+    ref = copy.copy(prev)
+    jr = np.empty((3, 3))
+    j_out, pp = np.empty((3, 3)), np.empty((3, 3))
+    kernel.anchor(r, j_in, p_prev, est._r_st, jr, j_out, pp)
+    jr_ref = est._anchor_numpy(ref, r)
+    assert _close(jr_ref, jr, TIGHT)
+    assert _close(ref.j_out, j_out, TIGHT)
+    assert _close(ref.p, pp, TIGHT)
+
+
+@pytest.mark.skipif(kernel is None, reason='kernel not built')
+def test_a_whole_paper_run_equals_the_numpy_run(monkeypatch):
+    """The paper method's intervals and estimates with the kernel against numpy alone."""
+    r = _run_data()
+    evs = events(r, seed=1)
+
+    def run_paper():
+        est = paper()
+        pending = sorted(r['segments'], key=lambda s: s[2])
+        for ev in evs:
+            t = int(ev[1][-1]) if ev[0] == 'gyros' else int(ev[1])
+            while pending and pending[0][2] * 1e9 <= t:
+                kind, t0, t1, axis = pending.pop(0)
+                est.add_segment(kind, t0, t1, axis)
+            feed(est, [ev], r['dt_s'], None)
+        return est
+
+    with_kernel = run_paper()
+    monkeypatch.setattr(kernel_module, 'compiled', None)
+    numpy_only = run_paper()
+    assert with_kernel.estimate().intervals >= 5
+    assert_estimates_equal(with_kernel, numpy_only)
 
 
 @pytest.mark.skipif(kernel is None, reason='kernel not built')
@@ -165,6 +213,8 @@ def test_bad_buffers_raise_value_error():
     with pytest.raises(ValueError, match='wfull'):
         kernel.refresh(np.zeros(16), np.eye(3), np.zeros((9, 12)), np.zeros((4, 12)),
                        np.ones(3), np.zeros((21, 15)), np.zeros((3, 3)))
+    with pytest.raises(ValueError, match='p'):
+        kernel.anchor([0.0] * 3, f, f, f, np.empty((3, 3)), np.empty((3, 3)), np.empty(8))
     with pytest.raises((ValueError, BufferError, TypeError)):
         kernel.update(p[:, ::2], [0.0] * 3, [0.0] * 3, f, 1.0, f, dx)  # not contiguous
 
