@@ -158,22 +158,30 @@ def test_lsq_block_form_equals_the_rows(data, exclude_at_s, options, request):
                   <= REL * np.abs(a.attitude_covariance).max())
 
 
+def feed_with_segments(est, stream: list[tuple], run: dict,
+                       exclude_at_s: float | None = None) -> None:
+    """Events to a paper-method estimator, each of the run's segments added once its end
+    has passed; channel 1 excluded at the first star-tracker sample at or after
+    exclude_at_s."""
+    pending = sorted(run['segments'], key=lambda s: s[2])
+    for ev in stream:
+        t = int(ev[1][-1]) if ev[0] == 'gyros' else int(ev[1])
+        while pending and pending[0][2] * 1e9 <= t:
+            kind, t0, t1, axis = pending.pop(0)
+            est.add_segment(kind, t0, t1, axis)
+        if (exclude_at_s is not None and ev[0] == 'st' and t >= exclude_at_s * 1e9
+                and not est.excluded):
+            est.exclude_channel(1)
+        feed(est, [ev], run['dt_s'], None)
+
+
 @pytest.mark.parametrize('exclude_at_s', [None, 90.0])
 def test_paper_block_form_equals_the_rows(run, exclude_at_s):
     """Intervals from the run's segments, a gap bridged by the gyro, an excluded channel."""
     evs = events(run, seed=1)
     a, b = paper(), paper()
     for est, stream in ((a, rows(evs)), (b, evs)):
-        pending = sorted(run['segments'], key=lambda s: s[2])
-        for ev in stream:
-            t = int(ev[1][-1]) if ev[0] == 'gyros' else int(ev[1])
-            while pending and pending[0][2] * 1e9 <= t:
-                kind, t0, t1, axis = pending.pop(0)
-                est.add_segment(kind, t0, t1, axis)
-            if (exclude_at_s is not None and ev[0] == 'st' and t >= exclude_at_s * 1e9
-                    and not est.excluded):
-                est.exclude_channel(1)
-            feed(est, [ev], run['dt_s'], None)
+        feed_with_segments(est, stream, run, exclude_at_s)
     assert a.estimate().intervals >= 5
     assert_estimates_equal(a, b)
 

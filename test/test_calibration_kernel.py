@@ -14,7 +14,15 @@ import copy
 
 import numpy as np
 import pytest
-from test_block_forms import NEW_STATES, _run, assert_estimates_equal, events, feed, lsq, paper
+from test_block_forms import (
+    NEW_STATES,
+    _run,
+    assert_estimates_equal,
+    events,
+    feed_with_segments,
+    lsq,
+    paper,
+)
 
 from aist_selfdiag.onboard.calibration import kernel as kernel_module
 from aist_selfdiag.onboard.calibration.lsq import NX
@@ -174,19 +182,14 @@ def test_anchor_equals_the_numpy_form(seed, angle):
 
 @pytest.mark.skipif(kernel is None, reason='kernel not built')
 def test_a_whole_paper_run_equals_the_numpy_run(monkeypatch):
-    """The paper method's intervals and estimates with the kernel against numpy alone."""
+    """The paper method's intervals and estimates with the kernel against numpy alone
+    (with a channel excluded part-way)."""
     r = _run_data()
     evs = events(r, seed=1)
 
     def run_paper():
         est = paper()
-        pending = sorted(r['segments'], key=lambda s: s[2])
-        for ev in evs:
-            t = int(ev[1][-1]) if ev[0] == 'gyros' else int(ev[1])
-            while pending and pending[0][2] * 1e9 <= t:
-                kind, t0, t1, axis = pending.pop(0)
-                est.add_segment(kind, t0, t1, axis)
-            feed(est, [ev], r['dt_s'], None)
+        feed_with_segments(est, evs, r, exclude_at_s=90.0)
         return est
 
     with_kernel = run_paper()
