@@ -34,6 +34,30 @@ static int get_doubles(PyObject *o, Py_buffer *v, Py_ssize_t n, int writable,
     return 0;
 }
 
+/* A function's array arguments: the buffers b[0..n) of objs, each of sizes[i] float64
+ * values, writable where asked. Returns how many were taken (n, or fewer with an error
+ * set); release_all gives back that many. */
+typedef struct {
+    PyObject *obj;
+    Py_ssize_t size;
+    int writable;
+    const char *name;
+} Arg;
+
+static int get_all(const Arg *args, int n, Py_buffer *b)
+{
+    for (int i = 0; i < n; i++)
+        if (get_doubles(args[i].obj, &b[i], args[i].size, args[i].writable, args[i].name) < 0)
+            return i;
+    return n;
+}
+
+static void release_all(Py_buffer *b, int got)
+{
+    while (got-- > 0)
+        PyBuffer_Release(&b[got]);
+}
+
 /* n floats from a sequence (list or tuple) of numbers. */
 static int seq_doubles(PyObject *o, double *out, Py_ssize_t n, const char *name)
 {
@@ -94,7 +118,10 @@ static PyObject *propagate(PyObject *self, PyObject *args)
         Py_DECREF(fr);
         return NULL;
     }
-    Py_buffer bp = {0}, bw = {0}, bn = {0}, bg = {0}, bv = {0};
+    const Arg arrays[5] = {{o_p, NX * NX, 1, "P"}, {o_w, 21 * NW, 0, "wfull"},
+                           {o_noise, 9, 0, "noise"}, {o_gm, 3, 1, "gm"},
+                           {o_gmv, 3, 0, "gm_var"}};
+    Py_buffer b[5];
     int got = 0;
     PyObject *result = NULL;
     Py_ssize_t nt = PySequence_Fast_GET_SIZE(fr);
@@ -102,19 +129,10 @@ static PyObject *propagate(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "acc_r and acc_w differ in length");
         goto done;
     }
-    if (get_doubles(o_p, &bp, NX * NX, 1, "P") < 0) goto done;
-    got = 1;
-    if (get_doubles(o_w, &bw, 21 * NW, 0, "wfull") < 0) goto done;
-    got = 2;
-    if (get_doubles(o_noise, &bn, 9, 0, "noise") < 0) goto done;
-    got = 3;
-    if (get_doubles(o_gm, &bg, 3, 1, "gm") < 0) goto done;
-    got = 4;
-    if (get_doubles(o_gmv, &bv, 3, 0, "gm_var") < 0) goto done;
-    got = 5;
-    double *P = bp.buf;
-    const double *W = bw.buf, *N = bn.buf, *gv = bv.buf;
-    double *gm = bg.buf;
+    if ((got = get_all(arrays, 5, b)) < 5)
+        goto done;
+    double *P = b[0].buf, *gm = b[3].buf;
+    const double *W = b[1].buf, *N = b[2].buf, *gv = b[4].buf;
 
     /* acc[r c, k] = sum over the terms of dt R(dq)[r, c] [1, w, |u|][k] */
     double acc[9][7];
@@ -204,11 +222,7 @@ static PyObject *propagate(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    if (got >= 5) PyBuffer_Release(&bv);
-    if (got >= 4) PyBuffer_Release(&bg);
-    if (got >= 3) PyBuffer_Release(&bn);
-    if (got >= 2) PyBuffer_Release(&bw);
-    if (got >= 1) PyBuffer_Release(&bp);
+    release_all(b, got);
     Py_DECREF(fr);
     Py_DECREF(fw);
     return result;
@@ -217,7 +231,7 @@ done:
 PyDoc_STRVAR(update_doc,
 "update(P, w, z, r_st, grow2, f, dx) -> (f z / sqrt(grow2), diag(f HPH^T f^T) / grow2)\n\n"
 "The star-tracker update of LsqCalibrator._update, in place: H = [I, 0, -w (tau), 0],\n"
-"R = r_st grow2; P <- sym(P - K P H^T^T) and dx (22,) <- K z. w: the body rate over the\n"
+"R = r_st grow2; P <- sym(P - K (P H^T)^T) and dx (22,) <- K z. w: the body rate over the\n"
 "lag (3,) rad/s; z: the attitude residual (3,) rad; f: the star tracker's frame (3, 3).\n"
 "Returns the innovation in that frame on the rate-free noise law and the predicted\n"
 "attitude variance there (formula (11) statistics), 3 floats each.");
@@ -231,19 +245,15 @@ static PyObject *update(PyObject *self, PyObject *args)
     double w[3], z[3];
     if (seq_doubles(o_w, w, 3, "w") < 0 || seq_doubles(o_z, z, 3, "z") < 0)
         return NULL;
-    Py_buffer bp = {0}, br = {0}, bf = {0}, bd = {0};
-    int got = 0;
+    const Arg arrays[4] = {{o_p, NX * NX, 1, "P"}, {o_r, 9, 0, "r_st"}, {o_f, 9, 0, "f"},
+                           {o_dx, NX, 1, "dx"}};
+    Py_buffer b[4];
     PyObject *result = NULL;
-    if (get_doubles(o_p, &bp, NX * NX, 1, "P") < 0) goto done;
-    got = 1;
-    if (get_doubles(o_r, &br, 9, 0, "r_st") < 0) goto done;
-    got = 2;
-    if (get_doubles(o_f, &bf, 9, 0, "f") < 0) goto done;
-    got = 3;
-    if (get_doubles(o_dx, &bd, NX, 1, "dx") < 0) goto done;
-    got = 4;
-    double *P = bp.buf, *dx = bd.buf;
-    const double *R = br.buf, *F = bf.buf;
+    int got = get_all(arrays, 4, b);
+    if (got < 4)
+        goto done;
+    double *P = b[0].buf, *dx = b[3].buf;
+    const double *R = b[1].buf, *F = b[2].buf;
 
     double ph[NX][3], hph[9], s[9], si[9], k[NX][3];
     for (int i = 0; i < NX; i++)
@@ -284,10 +294,7 @@ static PyObject *update(PyObject *self, PyObject *args)
     result = Py_BuildValue("(ddd)(ddd)", innov[0], innov[1], innov[2],
                            pred[0], pred[1], pred[2]);
 done:
-    if (got >= 4) PyBuffer_Release(&bd);
-    if (got >= 3) PyBuffer_Release(&bf);
-    if (got >= 2) PyBuffer_Release(&br);
-    if (got >= 1) PyBuffer_Release(&bp);
+    release_all(b, got);
     return result;
 }
 
@@ -303,16 +310,14 @@ static PyObject *refresh(PyObject *self, PyObject *args)
     PyObject *o_p, *o_g0, *o_lin, *o_m, *o_a, *o_w, *o_n;
     if (!PyArg_ParseTuple(args, "OOOOOOO", &o_p, &o_g0, &o_lin, &o_m, &o_a, &o_w, &o_n))
         return NULL;
+    const Arg arrays[7] = {{o_p, 16, 0, "p"}, {o_g0, 9, 0, "g0"}, {o_lin, 9 * 12, 0, "lin"},
+                           {o_m, 4 * 12, 0, "mrow"}, {o_a, 3, 0, "arw2"},
+                           {o_w, 21 * NW, 1, "wfull"}, {o_n, 9, 1, "noise"}};
     Py_buffer b[7];
-    PyObject *objs[7] = {o_p, o_g0, o_lin, o_m, o_a, o_w, o_n};
-    const Py_ssize_t sizes[7] = {16, 9, 9 * 12, 4 * 12, 3, 21 * NW, 9};
-    const int writable[7] = {0, 0, 0, 0, 0, 1, 1};
-    const char *names[7] = {"p", "g0", "lin", "mrow", "arw2", "wfull", "noise"};
-    int got = 0;
     PyObject *result = NULL;
-    for (; got < 7; got++)
-        if (get_doubles(objs[got], &b[got], sizes[got], writable[got], names[got]) < 0)
-            goto done;
+    int got = get_all(arrays, 7, b);
+    if (got < 7)
+        goto done;
     const double *p = b[0].buf, *g0 = b[1].buf, *lin = b[2].buf, *mrow = b[3].buf;
     const double *arw2 = b[4].buf;
     double *W = b[5].buf, *N = b[6].buf;
@@ -338,8 +343,7 @@ static PyObject *refresh(PyObject *self, PyObject *args)
     result = Py_BuildValue("(ddddddddd)", gi[0], gi[1], gi[2], gi[3], gi[4], gi[5],
                            gi[6], gi[7], gi[8]);
 done:
-    while (got-- > 0)
-        PyBuffer_Release(&b[got]);
+    release_all(b, got);
     return result;
 }
 
@@ -352,21 +356,19 @@ PyDoc_STRVAR(anchor_doc,
 
 static PyObject *anchor(PyObject *self, PyObject *args)
 {
-    PyObject *o_r, *objs[6];
-    if (!PyArg_ParseTuple(args, "OOOOOOO", &o_r, &objs[0], &objs[1], &objs[2], &objs[3],
-                          &objs[4], &objs[5]))
+    PyObject *o_r, *o[6];
+    if (!PyArg_ParseTuple(args, "OOOOOOO", &o_r, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5]))
         return NULL;
     double r[3];
     if (seq_doubles(o_r, r, 3, "r") < 0)
         return NULL;
+    const Arg arrays[6] = {{o[0], 9, 0, "j_in"}, {o[1], 9, 0, "p_prev"}, {o[2], 9, 0, "r_st"},
+                           {o[3], 9, 1, "jr_inv"}, {o[4], 9, 1, "j_out"}, {o[5], 9, 1, "p"}};
     Py_buffer b[6];
-    const int writable[6] = {0, 0, 0, 1, 1, 1};
-    const char *names[6] = {"j_in", "p_prev", "r_st", "jr_inv", "j_out", "p"};
-    int got = 0;
     PyObject *result = NULL;
-    for (; got < 6; got++)
-        if (get_doubles(objs[got], &b[got], 9, writable[got], names[got]) < 0)
-            goto done;
+    int got = get_all(arrays, 6, b);
+    if (got < 6)
+        goto done;
     const double *j_in = b[0].buf, *p_prev = b[1].buf, *rst = b[2].buf;
     double *jr = b[3].buf, *jo = b[4].buf, *p = b[5].buf;
     /* rotvec_jacobians(r): I +- [r]x / 2 + c [r]x^2 */
@@ -399,8 +401,7 @@ static PyObject *anchor(PyObject *self, PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    while (got-- > 0)
-        PyBuffer_Release(&b[got]);
+    release_all(b, got);
     return result;
 }
 

@@ -136,8 +136,8 @@ class LsqCalibrator:
             self._sig_bi = np.zeros(3)
         self._gm = np.zeros(3)  # the wander's estimate, rad/s
         self._gm_var = self._sig_bi**2  # its stationary variance, (rad/s)^2
-        self._r_st = np.ascontiguousarray(star_tracker_covariance(
-            st_sigma_cross_rad, st_sigma_about_rad, st_boresight_body))
+        self._r_st = star_tracker_covariance(st_sigma_cross_rad, st_sigma_about_rad,
+                                             st_boresight_body)
         unknown = set(prior_sigma or {}) - set(DEFAULT_PRIOR_SIGMA)
         if unknown:
             raise ValueError(f"unknown prior_sigma keys {sorted(unknown)}")
@@ -187,7 +187,7 @@ class LsqCalibrator:
         self._mrow = np.zeros((4, 12))
         self._mrow[0, _B] = 1.0
         self._mrow[1:, _S], self._mrow[1:, _M], self._mrow[1:, _N] = e0.T, da.T, db.T
-        self._g0 = np.ascontiguousarray(e0)
+        self._g0 = e0
         self._e0 = e0.ravel().tolist()  # unit nominal axes, rows
         self._lin = np.zeros((9, 12))  # G.ravel() = g0.ravel() + lin @ p
         for i in range(3):
@@ -208,7 +208,7 @@ class LsqCalibrator:
         self._ref = AttitudeRate(self._r_st, reference_window_s)
         # Innovation statistics in the star tracker's frame (formula (11), block form): the
         # measured star-tracker noise is their variance minus the predicted attitude part.
-        self._st_frame = np.ascontiguousarray(boresight_frame(st_boresight_body))
+        self._st_frame = boresight_frame(st_boresight_body)
         self._innovations: list[list[float]] = []
         self._innovation_moments = RecursiveMoments()
         self._predicted_sum = np.zeros(3)
@@ -250,10 +250,8 @@ class LsqCalibrator:
         p = self._p
         compiled = kernel.compiled
         if compiled is not None and not self.excluded:
-            noise = np.empty((3, 3))
             self._gi = list(compiled.refresh(p, self._g0, self._lin, self._mrow, self._arw2,
-                                             self._wfull, noise))
-            self._noise = noise
+                                             self._wfull, self._noise))
             self._b = (p[_B] + self._gm).tolist()
             self._a = a = p[_A].tolist()
             self._asym_on = any(v != 0.0 for v in a)
@@ -325,10 +323,10 @@ class LsqCalibrator:
             self._arw2 = (np.asarray(arw_rad_rt_s, dtype=float) * np.ones(3)) ** 2
         if st_sigma_cross_rad is not None or st_sigma_about_rad is not None:
             cross, about = self.star_tracker_sigma
-            self._r_st = np.ascontiguousarray(star_tracker_covariance(
+            self._r_st = star_tracker_covariance(
                 cross if st_sigma_cross_rad is None else float(st_sigma_cross_rad),
                 about if st_sigma_about_rad is None else float(st_sigma_about_rad),
-                self._st_frame[2]))
+                self._st_frame[2])
             self._ref.set_covariance(self._r_st)
         self._refresh()
 
