@@ -43,8 +43,8 @@ def alive(pid: int) -> bool:
 
 
 def start_quick(out: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
-                             'quick', '--seed', '5', '--out', str(out)], cwd=ROOT,
+    return subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--no-figures',
+                             '--scenario', 'quick', '--seed', '5', '--out', str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -141,8 +141,9 @@ def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
     params = tmp_path / 'deadline.yaml'
     params.write_text(f'/**:\n  ros__parameters:\n    sim.lockstep_deadline_s: {deadline_s}\n')
     out = tmp_path / 'run'
-    proc = subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
-                             'quick', '--seed', '5', '--params', str(params), '--out', str(out)],
+    proc = subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--no-figures',
+                             '--scenario', 'quick', '--seed', '5', '--params', str(params),
+                             '--out', str(out)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     kids = wait_running(proc)
     fog = [k for k in kids if 'aist_selfdiag.nodes.fog ' in cmdline(k)]
@@ -164,17 +165,46 @@ def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
     assert not [k for k in kids if alive(k)], 'node processes survived'
 
 
-def test_two_runs_at_once_do_not_hear_each_other(quick_seed7, quick_seed8, tmp_path):
-    assert quick_seed7.proc.returncode == 0 and quick_seed8.proc.returncode == 0
-    procs = [subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--scenario',
-                               'quick', '--seed', seed, '--out', str(tmp_path / f'both{seed}')],
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for seed in ('7', '8')]
-    for p in procs:
+# An acquisition and one turn there and back: every node at work, in a few seconds a run.
+SHORT = """\
+name: short
+description: An acquisition and one turn there and back.
+duration_s: 300.0
+phases:
+  - {name: acquire, start_s: 0.0, end_s: 100.0}
+  - name: turns
+    start_s: 100.0
+    end_s: 300.0
+    start_delay_s: 10.0
+    slews:
+      - {axis: X, angle_deg: 30.0, rate_deg_s: 1.0, dwell_s: 10.0}
+      - {axis: X, angle_deg: -30.0, rate_deg_s: 1.0, dwell_s: 10.0}
+"""
+
+
+def test_two_runs_at_once_do_not_hear_each_other(tmp_path):
+    """Two seeds' runs at once, each on its own domain, record the bags each records alone."""
+    scenario = tmp_path / 'short.yaml'
+    scenario.write_text(SHORT)
+
+    def start(seed: str, name: str) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--no-figures',
+                                 '--scenario', str(scenario), '--seed', seed, '--out',
+                                 str(tmp_path / name)], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+
+    def finish(p: subprocess.Popen) -> None:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
-    assert bag_messages(tmp_path / 'both7' / 'bag') == bag_messages(quick_seed7.bag)
-    assert bag_messages(tmp_path / 'both8' / 'bag') == bag_messages(quick_seed8.bag)
+
+    for seed in ('7', '8'):  # alone, one after the other
+        finish(start(seed, f'alone{seed}'))
+    for p in [start(seed, f'both{seed}') for seed in ('7', '8')]:
+        finish(p)
+    for seed in ('7', '8'):
+        alone = bag_messages(tmp_path / f'alone{seed}' / 'bag')
+        assert alone and bag_messages(tmp_path / f'both{seed}' / 'bag') == alone
+    assert bag_messages(tmp_path / 'both7' / 'bag') != bag_messages(tmp_path / 'both8' / 'bag')
 
 
 def test_signal_during_start_up_is_an_interruption(tmp_path):

@@ -348,8 +348,11 @@ class CalibratorNode(SimNode):
             if self.replay:  # any rate: wait for a later attitude sample
                 return self.star_latest >= t and marked
             return self.star_latest >= self.timing.last_st_stamp(t - 1) and marked
-        if kind == SEGMENT:
-            return self.gyro_latest >= (t if self.replay else t - t % self.timing.step_ns)
+        if kind == SEGMENT:  # after the gyro samples up to t, before the attitudes at t
+            if self.replay:
+                return self.gyro_latest >= t and self.star_latest >= t
+            return (self.gyro_latest >= t - t % self.timing.step_ns
+                    and self.star_latest >= self.timing.last_st_stamp(t - 1))
         return self.gyro_latest >= t and marked
 
     def process(self) -> None:
