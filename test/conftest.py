@@ -37,9 +37,13 @@ def pytest_collection_modifyitems(session, config, items) -> None:
     items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))
 
 
-def run_all(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
-    """scripts/run_all.py in a subprocess with the test's Python; output captured."""
-    return subprocess.run([sys.executable, str(RUN_ALL), '--no-progress', *args],
+def run_all(*args: str, timeout: float = 600.0,
+            figures: bool = False) -> subprocess.CompletedProcess:
+    """scripts/run_all.py in a subprocess with the test's Python; output captured. Without
+    the figures unless asked (a few CPU seconds a run; the paper scenario's test checks
+    them)."""
+    more = [] if figures else ['--no-figures']
+    return subprocess.run([sys.executable, str(RUN_ALL), '--no-progress', *more, *args],
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 

@@ -212,7 +212,8 @@ class Lab:
         run's process (output in run_all.log) and its domain id."""
         a, b = self.net.hosts['a'], self.net.hosts['b']
         dom = free_domain()
-        run = self.start(a, [PY, 'scripts/run_all.py', '--no-progress', '--out', str(out),
+        run = self.start(a, [PY, 'scripts/run_all.py', '--no-progress', '--no-figures',
+                             '--out', str(out),
                              '--external', ','.join(EXTERNAL), '--external-wait',
                              f'{wait_s:g}', '--domain-id', str(dom), *run_args], env_a,
                          'run_all.log')

@@ -114,7 +114,8 @@ def installed_calibrator_joins_a_replay(ws: Path, tmp: Path) -> dict:
     dom = lease.domain_id
     lease.release()
     env = clean_env()
-    run = subprocess.Popen([str(PY), str(RUN_ALL), '--no-progress', '--replay', str(bag),
+    run = subprocess.Popen([str(PY), str(RUN_ALL), '--no-progress', '--no-figures', '--replay',
+                            str(bag),
                             '--imu-topic', bf.IMU_TOPIC, '--attitude-topic', bf.ATTITUDE_TOPIC,
                             '--out', str(out), '--external', 'calibrator',
                             '--external-wait', '120', '--domain-id', str(dom)],

@@ -21,7 +21,7 @@ KEYS = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad')
 def paper(tmp_path_factory) -> RunResult:
     out = tmp_path_factory.mktemp('paper') / 'run'
     return RunResult(run_all('--scenario', 'paper', '--seed', '1', '--out', str(out),
-                             timeout=1500), out)
+                             timeout=1500, figures=True), out)
 
 
 def test_paper_run_completes_with_table_report_and_figures(paper):

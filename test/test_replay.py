@@ -166,8 +166,8 @@ def test_high_rate_bag_with_long_gaps_replays_without_a_stall(tmp_path):
     listener = _listen(lease.env(), statuses)
     try:
         lease.release()
-        proc = subprocess.run([sys.executable, str(RUN_ALL), '--replay', str(case.path),
-                               '--out', str(tmp_path / 'out'), '--domain-id',
+        proc = subprocess.run([sys.executable, str(RUN_ALL), '--no-figures', '--replay',
+                               str(case.path), '--out', str(tmp_path / 'out'), '--domain-id',
                                str(lease.domain_id), *TOPICS], capture_output=True, text=True,
                               timeout=600, cwd=ROOT)
     finally:

@@ -51,7 +51,8 @@ def test_replay_in_one_process_gives_the_live_estimates(quick_seed7, tmp_path):
 def test_interrupted_single_process_run_keeps_its_bag(tmp_path):
     out = tmp_path / 'interrupted'
     proc = subprocess.Popen([sys.executable, str(ROOT / 'scripts' / 'run_all.py'), '--scenario',
-                             'paper', '--out', str(out), '--no-progress', '--single-process'],
+                             'paper', '--out', str(out), '--no-progress', '--no-figures',
+                             '--single-process'],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     deadline = time.monotonic() + 120.0
     while time.monotonic() < deadline and not (out / 'bag').exists():
