@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -220,14 +221,29 @@ def test_guard_without_fault_changes_nothing(clean_calls):
         assert same(plain[name].estimate(), guard[name].estimate())
 
 
-def test_copied_lsq_continues_like_the_original(clean_calls):
-    a = estimators()['lsq']
+@pytest.mark.parametrize('name', ['lsq', 'paper'])
+def test_copy_continues_like_the_original_and_leaves_it_alone(clean_calls, name):
+    """The guard's copies share only what is never changed (the paper method's finished
+    anchors, the attitudes behind the reference rate): a copy fed other data leaves the
+    original as an independent copy (pickled and read back) finds it, and a copy fed the
+    same data gives the original's estimates."""
+    a = estimators()[name]
     half = len(clean_calls) // 2
-    feed_plain({'lsq': a}, clean_calls[:half])
-    b = copy.deepcopy(a)
-    feed_plain({'lsq': a}, clean_calls[half:])
-    feed_plain({'lsq': b}, clean_calls[half:])
-    assert same(a.estimate(), b.estimate())
+    feed_plain({name: a}, clean_calls[:half])
+    before = a.estimate()
+    pickled = pickle.loads(pickle.dumps(a))
+    other, same_data = copy.deepcopy(a), copy.deepcopy(a)
+    offset = np.array([1.0, -2.0, 0.5]) * 1e-5  # rad/s on every reading
+    feed_plain({name: other}, [(t, m, (args[0], args[1] + offset, *args[2:])
+                                if m == 'add_gyro' else args) for t, m, args in clean_calls[half:]])
+    feed_plain({name: same_data}, clean_calls[half:])
+    assert same(a.estimate(), before)
+    feed_plain({name: a}, clean_calls[half:])
+    feed_plain({name: pickled}, clean_calls[half:])
+    after = a.estimate()
+    assert after.intervals > before.intervals > 0  # both halves give intervals
+    assert not same(after, other.estimate())
+    assert same(after, pickled.estimate()) and same(after, same_data.estimate())
 
 
 def test_late_withdrawal_equals_excluding_from_the_onset(clean):

@@ -425,7 +425,7 @@ class EstimatorGuard:
         self.estimators = dict(estimators)
         self.history_ns = int(round(history_s * 1e9))
         self.snapshot_ns = max(1, int(round(snapshot_s * 1e9)))
-        self._calls: deque[tuple[int, str, tuple]] = deque()
+        self._calls: list[tuple[int, str, tuple]] = []
         self._base = 0  # absolute index of _calls[0]
         self._snaps: deque[tuple[int, int, dict[str, Any]]] = deque()  # (t, index, copies)
         self._next_ns: int | None = None
@@ -463,9 +463,10 @@ class EstimatorGuard:
         self._next_ns = (t // self.snapshot_ns + 1) * self.snapshot_ns
         while len(self._snaps) >= 2 and self._snaps[1][0] <= t - self.history_ns:
             self._snaps.popleft()
-        while self._base < self._snaps[0][1]:
-            self._calls.popleft()
-            self._base += 1
+        drop = self._snaps[0][1] - self._base
+        if drop > 0:
+            del self._calls[:drop]
+            self._base += drop
 
     def _split(self, call: tuple[int, str, tuple], onset: int) -> list[tuple[int, str, tuple]]:
         """A block call with rows before and at or after onset as two calls (else itself)."""
@@ -494,11 +495,10 @@ class EstimatorGuard:
             if snap[0] <= onset:
                 i = j
         t_snap, index, copies = self._snaps[i]
-        calls = list(self._calls)[index - self._base:]
+        calls = self._calls[index - self._base:]
         while len(self._snaps) > i + 1:
             self._snaps.pop()
-        while self._base + len(self._calls) > index:
-            self._calls.pop()
+        del self._calls[index - self._base:]
         self.estimators = copy.deepcopy(copies)
         self._methods = {}
         self._next_ns = (t_snap // self.snapshot_ns + 1) * self.snapshot_ns

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from aist_selfdiag.common.copying import copy_object
 from aist_selfdiag.common.orbit import CircularOrbit
 
 _F64 = np.dtype(np.float64)
@@ -60,6 +61,8 @@ class RecursiveMoments:
         self._first = [0.0, 0.0, 0.0]  # w_1, needed for M_2
         self._wm = [0.0, 0.0, 0.0]  # exact running mean, rad/s
         self._ws = [0.0, 0.0, 0.0]  # sum of squared deviations from the running mean
+
+    __deepcopy__ = copy_object  # the fault guard's copies, cheaper than deepcopy's own way
 
     def update(self, sample: np.ndarray) -> None:
         """Add one sample (3,), rad/s: formula (11) literally, and Welford's update."""

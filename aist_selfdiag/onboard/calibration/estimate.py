@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from aist_selfdiag.common.copying import copy_attributes
 from aist_selfdiag.common.geometry import (
     boresight_frame,
     sensitive_axes,
@@ -318,6 +319,14 @@ class AttitudeRate:
         self._rate = np.zeros(3)  # last rate computed (held while fewer than two samples)
         self._stale = False  # samples added since: the rate is computed when asked for
         self.span_s = 0.0
+
+    def __deepcopy__(self, memo: dict) -> AttitudeRate:
+        """A copy (the fault guard's); the samples are never changed once added, so the
+        copy's deque holds the same ones."""
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        copy_attributes(self, new, memo, shared=('_samples',))
+        return new
 
     @property
     def rate(self) -> np.ndarray:

@@ -7,12 +7,12 @@ quaternions (x, y, z, w), body in ECI (v_eci = R(q) v_body).
 
 from __future__ import annotations
 
-import copy
 import math
 from collections import deque
 
 import numpy as np
 
+from aist_selfdiag.common.copying import copy_attributes
 from aist_selfdiag.common.geometry import (
     axis_partials,
     boresight_frame,
@@ -227,12 +227,7 @@ class LsqCalibrator:
         _SHARED_ITEMS; the views of P and W made again on the copy's arrays."""
         new = object.__new__(type(self))
         memo[id(self)] = new
-        d = new.__dict__
-        for k, v in self.__dict__.items():
-            if k in self._SHARED_ITEMS:
-                d[k] = list(v)
-            elif k not in self._VIEWS:
-                d[k] = copy.deepcopy(v, memo)
+        copy_attributes(self, new, memo, shared=self._SHARED_ITEMS, skip=self._VIEWS)
         new.__setstate__({})
         return new
 

@@ -93,6 +93,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from aist_selfdiag.common.copying import copy_attributes
 from aist_selfdiag.common.geometry import (
     mounting_matrices,
 )
@@ -287,12 +288,14 @@ class PaperCalibrator:
         self.excluded: dict[int, int] = {}  # channel -> last gyro time with healthy data
 
     def __deepcopy__(self, memo: dict) -> PaperCalibrator:
-        """A copy (the fault guard's); the gyro steps (tuples) and the finished records are
-        never changed once made, so the copy's lists share them."""
+        """A copy (the fault guard's); the gyro steps (tuples), the finished records and the
+        anchors before the newest are never changed once made, so the copy shares them."""
         new = object.__new__(type(self))
         memo[id(self)] = new
-        for k, v in self.__dict__.items():
-            new.__dict__[k] = list(v) if k in ("_u", "_records") else copy.deepcopy(v, memo)
+        for a in self._recent:
+            if a is not self._prev:
+                memo[id(a)] = a
+        copy_attributes(self, new, memo, shared=("_u", "_records"))
         return new
 
     def _skip(self, reason: str) -> None:
@@ -469,7 +472,7 @@ class PaperCalibrator:
         """One gyro sample (3,) rad/s, the mean over (t_ns - dt_s, t_ns]; integrated into Theta."""
         t_ns = int(t_ns)
         y = reading.tolist() if isinstance(reading, np.ndarray) else [float(v) for v in reading]
-        if not all(math.isfinite(v) for v in y):
+        if not (math.isfinite(y[0]) and math.isfinite(y[1]) and math.isfinite(y[2])):
             self._skip("gyro_bad_value")
             return
         t_prev = t_ns - _s_to_ns(dt_s) if self._t_ns is None else self._t_ns
