@@ -134,6 +134,18 @@ def test_lsq_recovers_noiseless_parameters():
     assert est.samples == len(run["t_gyro_ns"]) and est.intervals == len(run["t_st_ns"]) - 1
 
 
+def test_lsq_parameters_are_the_estimates_values():
+    """parameters() (the diagnostics' cheap form) gives estimate()'s values exactly."""
+    run = synthetic_run(2, FOG, ST, 10.0, 5.0, PLAN, HOLD0_S)
+    cal = make_lsq()
+    feed(run, cal)
+    k, b, mis = cal.parameters()
+    est = cal.estimate()
+    assert np.array_equal(k, est.scale_factor_error) and np.array_equal(b, est.bias_rad_s)
+    assert np.array_equal(mis, est.misalignment_rad)
+    assert np.all(k != 0.0) and mis.shape == (3, 2)
+
+
 def test_lsq_sigma_is_honest():
     """Over 200 seeds at least 95 % of parameter errors fall within 3σ and the spread
     matches σ within 20 %."""

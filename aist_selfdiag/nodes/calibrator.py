@@ -717,7 +717,7 @@ class CalibratorNode(SimNode):
             self.pub_result(result_message(est.reported(), t, 'live', applied))
 
     def publish_diagnostics(self, t: int) -> None:
-        lsq = self.lsq.estimate()
+        scale_factor, bias, misalignment = self.lsq.parameters()
         statuses = []
         for i, ch in enumerate(self.monitor.status()):
             fault = self.excluded.get(i)
@@ -733,10 +733,10 @@ class CalibratorNode(SimNode):
                 'noise_sigma_deg_s': ch.noise_sigma_rad_s * RAD2DEG,
                 'datasheet_sigma_deg_s': self.sigma_datasheet[i] * RAD2DEG,
                 'segments': ch.segments,
-                'scale_factor_error_ppm': lsq.scale_factor_error[i] * 1e6,
-                'bias_deg_h': lsq.bias_rad_s[i] * RAD2DEG * 3600.0,
-                'alpha_arcsec': lsq.misalignment_rad[i, 0] * RAD2DEG * 3600.0,
-                'beta_arcsec': lsq.misalignment_rad[i, 1] * RAD2DEG * 3600.0,
+                'scale_factor_error_ppm': scale_factor[i] * 1e6,
+                'bias_deg_h': bias[i] * RAD2DEG * 3600.0,
+                'alpha_arcsec': misalignment[i, 0] * RAD2DEG * 3600.0,
+                'beta_arcsec': misalignment[i, 1] * RAD2DEG * 3600.0,
                 'calibration_applied': self.is_applied,
                 'fault': 'none' if fault is None else fault.kind,
                 'fault_onset_s': '' if fault is None else _time(fault.onset_ns),

@@ -704,6 +704,13 @@ class LsqCalibrator:
                          states=(TIME_OFFSET, ASYMMETRIC), fixed=fixed,
                          bias_now_rad_s=p[_B] + self._gm, sigma_bias_now_rad_s=s_now)
 
+    def parameters(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """estimate()'s scale factor errors (3,), constant biases (3,) rad/s and
+        misalignments (3, 2) rad, without their sigma (for the diagnostics, cheaper)."""
+        p = self._p
+        k, mis, _ = linear_to_physical(np.column_stack([1.0 + p[_S], p[_M], p[_N]]))
+        return k, p[_B].copy(), mis
+
     @property
     def time_ns(self) -> int | None:
         """Time of the state (the last sample taken), ns; None before the first fix."""
