@@ -1,7 +1,7 @@
 """The estimators' copies for the fault guard (onboard.faults.EstimatorGuard): what
 copy.deepcopy gives, made cheaper. Numbers, short lists of numbers and float arrays are the
 most of an estimator's state, and deepcopy's dispatch per item costs more than copying them
-(an estimator's copy went from about 140 to 50 us)."""
+(docs/performance.md, "The fault guard's copies")."""
 
 from __future__ import annotations
 
@@ -49,9 +49,9 @@ def copy_attributes(src: object, dst: object, memo: dict, shared: Iterable[str] 
         d[k] = copy.copy(v) if k in shared else copy_value(v, memo)
 
 
-def copy_object(obj: object, memo: dict) -> object:
+def copy_object(obj: object, memo: dict, shared: Iterable[str] = ()) -> object:
     """A __deepcopy__ for a plain object: a new one of its type with copy_attributes."""
     new = object.__new__(type(obj))
     memo[id(obj)] = new
-    copy_attributes(obj, new, memo)
+    copy_attributes(obj, new, memo, shared)
     return new

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from aist_selfdiag.common.copying import copy_attributes
+from aist_selfdiag.common.copying import copy_object
 from aist_selfdiag.common.geometry import (
     boresight_frame,
     sensitive_axes,
@@ -323,10 +323,7 @@ class AttitudeRate:
     def __deepcopy__(self, memo: dict) -> AttitudeRate:
         """A copy (the fault guard's); the samples are never changed once added, so the
         copy's deque holds the same ones."""
-        new = object.__new__(type(self))
-        memo[id(self)] = new
-        copy_attributes(self, new, memo, shared=('_samples',))
-        return new
+        return copy_object(self, memo, shared=('_samples',))
 
     @property
     def rate(self) -> np.ndarray:
