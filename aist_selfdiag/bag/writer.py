@@ -5,9 +5,10 @@ on how the graph's processes deliver them (seven processes over DDS, or one with
 delivery). ``OrderedBagWriter`` holds the messages for a window of stamp time and writes
 them sorted by (stamp, connection, arrival on the connection), so the MCAP file is a
 function of the messages alone. It holds them per connection, their stamps in one array
-and their data in one list (no tuple or key per message), and sorts only what it writes. A message that arrives after its window has been written
-is written at once (nothing is dropped) and counted in ``late``; the bag is then still
-complete and readable, only no longer in the canonical order.
+and their data in one list (no tuple or key per message), and sorts only what it writes.
+A message that arrives after its window has been written is written at once (nothing is
+dropped) and counted in ``late``; the bag is then still complete and readable, only no
+longer in the canonical order.
 
 The records are those of rosbags' MCAP writer (rosbag2 version 9, no compression), byte for
 byte: ``test/test_bag_writer.py`` checks the file against rosbags' own ``Writer.write`` of
