@@ -256,6 +256,26 @@ def test_campaign_estimates_equal_the_same_seeds_run_alone(campaigns):
     assert runs[0]['calibration'] != runs[1]['calibration']
 
 
+def test_campaign_runs_share_one_environment_table_and_build_their_report_in_the_worker(
+        campaigns):
+    """The environment table is built once per campaign (the first runs) and copied for
+    the others: each run's table has its bytes, and its values are those a run alone
+    tabulated for itself. The report is built in the worker process, not a child."""
+    cache = sorted((campaigns.cluster.folder / 'runs' / 'environment_cache').iterdir())
+    assert len(cache) == 1 and cache[0].suffix == '.npz', cache
+    runs = [r for r in doc(campaigns.cluster.folder)['runs'] if r['status'] == 'ok']
+    for r in runs:
+        assert (Path(r['out']) / 'environment.npz').read_bytes() == cache[0].read_bytes()
+        processes = json.loads((Path(r['out']) / 'report.json').read_text())['processes']
+        assert 'campaign_worker' in processes and 'report' not in processes
+        assert r['report_s'] > 0
+    alone = np.load(next(iter(campaigns.alone.values()))['truth']['truth.environment.table'])
+    with np.load(cache[0]) as cached:
+        assert sorted(cached.files) == sorted(alone.files)
+        for name in cached.files:
+            np.testing.assert_array_equal(cached[name], alone[name], err_msg=name)
+
+
 def test_rerun_repeats_a_run_exactly(campaigns):
     r = campaigns.rerun
     assert r.returncode == 0, r.stderr

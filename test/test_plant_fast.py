@@ -599,3 +599,26 @@ def test_dynamics_step_takes_one_torque_per_wheel_or_one_for_all():
     np.testing.assert_array_equal(new.h, old.h)
     with pytest.raises(ValueError):
         new.step(0.1, np.zeros(3))  # four wheels
+
+
+def test_environment_table_key_names_every_input():
+    """Runs share a cached environment table only when everything it is built from is the
+    same: each input, and the duration, changes the key; other parameters do not."""
+    from aist_selfdiag.plant.dispersions import draw_truth
+    from aist_selfdiag.plant.environment import table_key
+    from aist_selfdiag.runtime.config import load_params
+
+    p = load_params(None)
+    every = {**p, **draw_truth(p, 'realistic')}
+    key = table_key(every, 1560.0)
+    assert key == table_key(dict(every), 1560.0)
+    assert table_key(every, 1560.1) != key
+    # what environment.main passes to tabulate: the orbit, the epoch, the step, the indices
+    for name in ('orbit.altitude_m', 'orbit.inclination_deg', 'orbit.raan_deg',
+                 'orbit.arg_latitude0_deg', 'orbit.epoch_utc', 'truth.environment.table_step_s',
+                 'truth.environment.f107_sfu', 'truth.environment.ap'):
+        other = dict(every)
+        other[name] = f"{other[name]}0" if isinstance(other[name], str) else other[name] + 1
+        assert table_key(other, 1560.0) != key, name
+    assert table_key({**every, 'sim.seed': 99, 'truth.fog.bias_rad_s': [0, 0, 0]},
+                     1560.0) == key

@@ -14,10 +14,16 @@ the Greenwich mean sidereal time. Units SI: T, kg/m^3, m/s.
 
 ``ppigrf`` loads pandas, so the table is built in a short child process
 (``python -m aist_selfdiag.plant.environment``) and the dynamics node loads the result.
+The table depends only on the inputs ``table_key`` hashes (the orbit, the epoch, the
+duration, the step, the solar and geomagnetic indices, this module and the two models'
+versions), so a campaign builds it once for all its runs (``run_all.py
+--environment-cache``).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import sys
 from dataclasses import dataclass
@@ -148,6 +154,30 @@ def tabulate(orbit: CircularOrbit, epoch: datetime, duration_s: float, step_s: f
     lit = ((along > 0.0) | (perp > EARTH_RADIUS)).astype(float)
     return EnvironmentTable(t_s=t, b_eci_t=b_eci, density_kg_m3=rho, v_air_eci_m_s=v_air,
                             sun_eci=sun, lit=lit)
+
+
+TABLE_INPUTS = ('orbit.altitude_m', 'orbit.inclination_deg', 'orbit.raan_deg',
+                'orbit.arg_latitude0_deg', 'orbit.epoch_utc', 'truth.environment.table_step_s',
+                'truth.environment.f107_sfu', 'truth.environment.ap')
+
+
+def table_key(params: dict, duration_s: float) -> str:
+    """A hex digest of everything the table of a run depends on: the parameters that
+    ``main`` passes to ``tabulate``, the duration, this module's source and the versions
+    of ppigrf and pymsis (read without importing them). Two runs with the same key have
+    the same table."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return ''
+
+    doc = {'inputs': {k: params[k] for k in TABLE_INPUTS}, 'duration_s': float(duration_s),
+           'source': hashlib.sha256(Path(__file__).read_bytes()).hexdigest(),
+           'ppigrf': installed('ppigrf'), 'pymsis': installed('pymsis')}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
 USAGE = 'usage: python -m aist_selfdiag.plant.environment PARAMS_YAML DURATION_S OUT_NPZ'

@@ -7,7 +7,11 @@ top of that. It writes the run's context to ``OUT/logs/run_context.json`` and st
     python -m aist_selfdiag.report.job OUT
 
 which writes ``report.json``, the figures and ``report.md`` and prints the result table.
-Exit 0 on success; 1 with one line on stderr if the report cannot be built.
+Exit 0 on success; 1 with one line on stderr if the report cannot be built. With
+``run_all.py --no-report`` the orchestrator stops after the context, and the caller builds
+the report: a campaign worker calls ``build_outputs`` in its own process, which keeps the
+report's libraries (scipy.stats, allantools, rosbags: about a second of imports) loaded
+from one run to the next.
 """
 
 from __future__ import annotations
@@ -37,8 +41,10 @@ def own_usage(cpu0: float) -> dict[str, float]:
     return {'cpu_s': ru.ru_utime + ru.ru_stime - cpu0, 'max_rss_mb': ru.ru_maxrss / 1024.0}
 
 
-def build_outputs(out: Path) -> None:
-    """report.json, figures/, report.md and the table, from the bag and the run context."""
+def build_outputs(out: Path, process: str = 'report') -> None:
+    """report.json, figures/, report.md and the table, from the bag and the run context.
+    process: the name under which report.json's ``processes`` lists the CPU and peak
+    memory of the process that built it."""
     from aist_selfdiag.report.run_report import (
         build_report,
         markdown,
@@ -56,7 +62,7 @@ def build_outputs(out: Path) -> None:
                           wall_time_s=ctx['wall_time_s'],
                           counts=ctx['counts'], phases=ctx['phases'],
                           verdicts=ctx['verdicts'])
-    report['processes'] = {**ctx['processes'], 'report': own_usage(cpu0)}
+    report['processes'] = {**ctx['processes'], process: own_usage(cpu0)}
     (out / 'report.json').write_text(json.dumps(public(report), indent=2))
     drawn = bool(ctx.get('figures', True))
     figures: list = []
@@ -65,7 +71,7 @@ def build_outputs(out: Path) -> None:
 
         figures = make_figures(report, out / 'figures')
     (out / 'report.md').write_text(markdown(report, figures, out))
-    report['processes']['report'] = own_usage(cpu0)
+    report['processes'][process] = own_usage(cpu0)
     (out / 'report.json').write_text(json.dumps(public(report), indent=2))
     try:
         print_table(report, out, drawn)

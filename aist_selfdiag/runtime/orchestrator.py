@@ -14,6 +14,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -133,7 +134,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument('--no-figures', action='store_true',
                     help='write report.json, report.md and the table but no figures '
                          '(campaign runs: their campaign draws its own)')
-    return ap.parse_args(argv)
+    ap.add_argument('--no-report', action='store_true',
+                    help='live runs: stop after the bag and logs/run_context.json; the '
+                         'caller builds report.json (python -m aist_selfdiag.report.job '
+                         'OUT; campaign workers, in their own process)')
+    ap.add_argument('--environment-cache', type=Path, default=None, metavar='DIR',
+                    help='keep the environment table here and reuse it for runs with the '
+                         'same orbit, epoch and duration (campaigns)')
+    args = ap.parse_args(argv)
+    if args.replay is not None:
+        for flag, value in (('--no-report', args.no_report),
+                            ('--environment-cache', args.environment_cache)):
+            if value:
+                ap.error(f'{flag} is for live runs, not --replay')
+    return args
 
 
 def default_out() -> Path:
@@ -488,6 +502,8 @@ class LiveRun:
         self.phase_log: list[dict[str, Any]] = []
         self.show_progress = not args.no_progress
         self.figures = not args.no_figures
+        self.environment_cache = args.environment_cache
+        self.report = not args.no_report
 
     def execute(self, lease: DomainLease) -> dict[str, Any]:
         from aist_selfdiag.plant.faults import PARAM, to_param
@@ -515,11 +531,22 @@ class LiveRun:
 
     def tabulate_environment(self) -> Path:
         """OUT/environment.npz: the environment along the orbit (plant.environment), built
-        in a child process (its libraries load pandas, which no node needs)."""
+        in a child process (its libraries load pandas, which no node needs), or copied
+        from --environment-cache when a run with the same inputs built it."""
+        from aist_selfdiag.plant.environment import table_key
+
         out = self.out / 'environment.npz'
         inputs = self.out / 'logs' / 'environment_inputs.yaml'
         inputs.parent.mkdir(parents=True, exist_ok=True)
-        write_params_file({**self.params, **self.truth}, inputs)
+        every = {**self.params, **self.truth}
+        write_params_file(every, inputs)
+        cached = None
+        if self.environment_cache is not None:
+            key = table_key(every, self.scenario.duration_s)
+            cached = self.environment_cache / f'environment-{key}.npz'
+            if cached.is_file():
+                shutil.copyfile(cached, out)
+                return out.resolve()
         proc = subprocess.run(
             [sys.executable, '-m', 'aist_selfdiag.plant.environment', str(inputs),
              repr(float(self.scenario.duration_s)), str(out)],
@@ -529,6 +556,11 @@ class LiveRun:
             lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
             raise RunFailed('environment table: ' + (lines[-1] if lines else
                                                      f'exit {proc.returncode}'))
+        if cached is not None:  # whole or not at all, whichever run of a campaign is first
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            part = cached.with_name(f'.{cached.name}.{os.getpid()}')
+            shutil.copyfile(out, part)
+            os.replace(part, cached)
         return out.resolve()
 
     def send_plan(self, index: int) -> None:
@@ -686,6 +718,8 @@ class LiveRun:
             'phases': self.phase_log, 'verdicts': self.verdicts,
             'processes': self.session.usage(), 'figures': self.figures,
         })
+        if not self.report:
+            return
         proc = subprocess.run([sys.executable, '-m', 'aist_selfdiag.report.job',
                                str(self.out)], stdin=subprocess.DEVNULL,
                               stderr=subprocess.PIPE, text=True)

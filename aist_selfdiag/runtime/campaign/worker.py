@@ -4,6 +4,7 @@ stopped with the campaign, and its record.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -70,6 +71,21 @@ def _last_line(path: Path) -> str:
     return line.removeprefix('run_all.py: ')
 
 
+def _build_report(run_dir: Path) -> str:
+    """The run's report.json (and report.md, and figures if asked), built in this process:
+    its libraries stay loaded from one run to the next. The table goes to the run's
+    stdout.txt, as run_all.py would have printed it. Returns '' or the one-line reason."""
+    from aist_selfdiag.report.job import build_outputs
+
+    with open(run_dir / 'stdout.txt', 'a') as out, contextlib.redirect_stdout(out):
+        try:
+            build_outputs(run_dir, process='campaign_worker')
+        except Exception as exc:  # noqa: BLE001 - the run's record says why, in one line
+            text = str(exc).splitlines()[0] if str(exc) else ''
+            return f'report: {type(exc).__name__}: {text}'
+    return ''
+
+
 def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one seed of the campaign (a Dask task; also called directly by --rerun).
 
@@ -90,7 +106,9 @@ def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
     scenario.write_text(spec['scenario_text'])
     cmd = [str(RUN_ALL), '--scenario', str(scenario), '--seed', str(spec['seed']),
            '--out', str(run_dir), '--knowledge', spec['knowledge'], '--single-process',
-           '--no-progress']
+           '--no-progress', '--no-report',  # the report is built below, in this process
+           # one environment table for the campaign's runs (same orbit, epoch and duration)
+           '--environment-cache', str(Path(spec['out_root']) / 'environment_cache')]
     if not spec.get('figures'):  # the campaign draws its own; --rerun K draws the run's
         cmd.append('--no-figures')
     if spec['params_text'] is not None:
@@ -133,6 +151,13 @@ def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
     if code != 0:
         record.update(status='failed', reason=_last_line(run_dir / 'stderr.txt')
                       or f'run_all.py exited with {code}')
+        return record
+    t_report = time.monotonic()
+    failed = _build_report(run_dir)
+    record['wall_s'] = time.monotonic() - t0  # the run and its report, as before
+    record['report_s'] = time.monotonic() - t_report
+    if failed:
+        record.update(status='failed', reason=failed)
         return record
     report = json.loads((run_dir / 'report.json').read_text())
     record.update(status='ok', reason='', sim_s=report['sim_time_s'],
