@@ -144,3 +144,24 @@ def test_a_topic_arriving_out_of_stamp_order_is_sorted(tmp_path):
         ref.write(rconns[k], t, data)
     ref.close()
     assert files(tmp_path / 'ours' / 'bag') == files(tmp_path / 'ref' / 'bag')
+
+
+def test_campaign_bag_digest_is_that_of_the_mcap_library(tmp_path):
+    """The campaign records' per-topic digest, read by the project's scanner, against the
+    same definition computed over the mcap library's messages (an independent reader)."""
+    import hashlib
+
+    from mcap.reader import make_reader
+
+    from aist_selfdiag.runtime.campaign.records import bag_digest
+
+    bag = tmp_path / 'bag'
+    write_ordered(bag, streams(seed=12), lag_s=[0.0, 3.0, 9.0], seed=13)
+    want: dict[str, hashlib._Hash] = {}
+    with open(bag / 'bag.mcap', 'rb') as fh:
+        for _schema, channel, msg in make_reader(fh).iter_messages(log_time_order=False):
+            d = want.setdefault(channel.topic, hashlib.sha256())
+            d.update(msg.log_time.to_bytes(8, 'little') + len(msg.data).to_bytes(8, 'little'))
+            d.update(msg.data)
+    assert bag_digest(bag) == {t: d.hexdigest() for t, d in sorted(want.items())}
+    assert len(want) == len(TOPICS)

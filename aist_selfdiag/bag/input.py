@@ -310,6 +310,17 @@ def _mcap_summary_topics(path: Path) -> dict[str, str] | None:
     return topics
 
 
+def mcap_raw_messages(path: Path) -> dict[str, tuple[list[int], list[bytes]]]:
+    """Every topic of one MCAP file (CDR): its messages' log times (ns) and bytes, in file
+    order. BagError if the file is corrupt."""
+    topics = _mcap_summary_topics(path)
+    if topics is None:
+        topics = _scan_mcap(path, {}, _Streams({}, {}))
+    streams = _Streams({t: [] for t in topics}, {t: [] for t in topics})
+    _scan_mcap(path, topics, streams)
+    return {t: (streams.log_ns[t], streams.raw[t]) for t in topics}
+
+
 class _McapSource:
     """MCAP files (one bag), read by their records."""
 

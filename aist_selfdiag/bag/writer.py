@@ -128,7 +128,15 @@ class OrderedBagWriter:
         self._written_to = max(self._written_to, done)
 
     def close(self) -> None:
-        """Write what is held and the last chunk, then rosbags' summary and metadata.yaml."""
+        """Write what is held and the last chunk, then rosbags' summary and metadata.yaml.
+        The held messages go a flush period at a time, as they would have had the stamps
+        gone on, so that their keys are not all made at once."""
+        held = [stamps for stamps, _ in self._held.values() if stamps]
+        if held:
+            t = min(min(stamps) for stamps in held)
+            while any(held):
+                t += self.flush_ns
+                self.flush(t)
         self.flush()
         if self._bag.storage.chunk.bio.tell():
             self._close_chunk()

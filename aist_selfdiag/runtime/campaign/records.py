@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -104,21 +105,26 @@ def claim_dir(root: Path, name: str) -> Path:
 
 
 def bag_digest(bag: Path) -> dict[str, str]:
-    """Per topic: sha256 over (log time, length, payload) of each message in recorded order.
+    """Per topic: sha256 over (log time, length, payload) of each message in recorded order
+    (u64 little-endian, u64 little-endian, the CDR bytes).
 
     Equal digests mean the same messages with the same stamps, byte for byte per topic
     (what test_determinism compares); the MCAP file itself also holds recording metadata.
+    The files are read by the project's own record scanner (bag.input), several times
+    faster than the mcap library's message iterator.
     """
-    from mcap.reader import make_reader
+    from aist_selfdiag.bag.input import mcap_raw_messages
 
+    head = struct.Struct('<QQ').pack
     digests: dict[str, Any] = {}
     for f in sorted(Path(bag).glob('*.mcap')):
-        with open(f, 'rb') as fh:
-            for _schema, channel, msg in make_reader(fh).iter_messages(log_time_order=False):
-                d = digests.get(channel.topic)
-                if d is None:
-                    d = digests[channel.topic] = hashlib.sha256()
-                d.update(msg.log_time.to_bytes(8, 'little'))
-                d.update(len(msg.data).to_bytes(8, 'little'))
-                d.update(msg.data)
+        for topic, (times, datas) in mcap_raw_messages(f).items():
+            if not times:  # a channel without messages has no digest
+                continue
+            d = digests.get(topic)
+            if d is None:
+                d = digests[topic] = hashlib.sha256()
+            update = d.update
+            for t, data in zip(times, datas):
+                update(head(t, len(data)) + data)
     return {t: d.hexdigest() for t, d in sorted(digests.items())}
