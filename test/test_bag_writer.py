@@ -127,22 +127,10 @@ def test_a_topic_arriving_out_of_stamp_order_is_sorted(tmp_path):
     for i in rng.choice(len(b) - 1, size=200, replace=False):
         b[i], b[i + 1] = b[i + 1], b[i]  # neighbours swapped: stamps go back 0.2 s
     b.insert(50, (b[50][0], b'same stamp, arrived first'))
-    store = typestore()
-    w = OrderedBagWriter(tmp_path / 'ours' / 'bag', window_ns=30 * S)
-    conns = [w.add_connection(name, t, typestore=store) for name, t in TOPICS]
-    for k, (t, data) in arrival(shuffled, [0.0, 5.0, 10.0], seed=9):
-        w.add(conns[k], t, data)
-    w.close()
+    w = write_ordered(tmp_path / 'ours' / 'bag', shuffled, lag_s=[0.0, 5.0, 10.0], seed=9)
     assert w.late == 0
     # the reference: rosbags' writer of every message by (stamp, topic, arrival on the topic)
-    ref = Writer(tmp_path / 'ref' / 'bag', version=9, storage_plugin=StoragePlugin.MCAP)
-    ref.open()
-    rconns = [ref.add_connection(name, t, typestore=store) for name, t in TOPICS]
-    rows = sorted((t, k, i, data) for k, msgs in enumerate(shuffled)
-                  for i, (t, data) in enumerate(msgs))
-    for t, k, _, data in rows:
-        ref.write(rconns[k], t, data)
-    ref.close()
+    write_reference(tmp_path / 'ref' / 'bag', shuffled)
     assert files(tmp_path / 'ours' / 'bag') == files(tmp_path / 'ref' / 'bag')
 
 
