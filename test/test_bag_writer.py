@@ -153,3 +153,22 @@ def test_campaign_bag_digest_is_that_of_the_mcap_library(tmp_path):
             d.update(msg.data)
     assert bag_digest(bag) == {t: d.hexdigest() for t, d in sorted(want.items())}
     assert len(want) == len(TOPICS)
+
+
+def test_close_steps_over_gaps_in_the_held_stamps(tmp_path):
+    """On close the held messages go a flush period at a time, skipping the periods that
+    hold none: a long window with sparse stamps closes in a few steps, in stamp order."""
+    store = typestore()
+    w = OrderedBagWriter(tmp_path / 'bag', window_ns=10**6 * S)
+    conns = [w.add_connection(name, t, typestore=store) for name, t in TOPICS]
+    sent = [(2, 900_000 * S, b'c'), (0, 0, b'a'), (1, 100_000 * S, b'b'), (0, 5 * S, b'a2')]
+    for k, t, data in sent:
+        w.add(conns[k], t, data)
+    steps = []
+    flush = w.flush
+    w.flush = lambda before=None: (steps.append(before), flush(before))
+    w.close()
+    assert len(steps) <= 5, steps  # 90,000 periods of 10 s would have been stepped through
+    with AnyReader([tmp_path / 'bag'], default_typestore=store) as reader:
+        got = [(t, bytes(raw)) for _, t, raw in reader.messages()]
+    assert got == sorted((t, data) for _, t, data in sent)

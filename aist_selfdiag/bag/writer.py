@@ -131,12 +131,12 @@ class OrderedBagWriter:
         """Write what is held and the last chunk, then rosbags' summary and metadata.yaml.
         The held messages go a flush period at a time, as they would have had the stamps
         gone on, so that their keys are not all made at once."""
-        held = [stamps for stamps, _ in self._held.values() if stamps]
-        if held:
-            t = min(min(stamps) for stamps in held)
-            while any(held):
-                t += self.flush_ns
-                self.flush(t)
+        held = [stamps for stamps, _ in self._held.values()]
+        t = None
+        while rest := [stamps for stamps in held if stamps]:
+            step = min(min(stamps) for stamps in rest) + self.flush_ns  # over any gap
+            t = step if t is None else max(t + self.flush_ns, step)
+            self.flush(t)
         self.flush()
         if self._bag.storage.chunk.bio.tell():
             self._close_chunk()
