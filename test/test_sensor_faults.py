@@ -1,6 +1,8 @@
 """Sensor faults as scenario events: validation, injection, and live runs that find them.
 
-The live tests run the quick scenario's phases with one fault each (about 20 s a run) and
+The live tests run the quick scenario's phases with one fault each (about 20 s a run), in
+one process (`--single-process`: the same nodes, bags and estimates as seven processes,
+test_single_process.py checks; about half the CPU, and these runs go two at a time) and
 check report.json: the fault is found (ERROR) within its stated latency, no healthy
 channel is flagged, and the least-squares calibration of every channel is within 3 sigma
 of the truth before the fault (the healthy ones from all the data, the faulty one from
@@ -193,7 +195,8 @@ def fault_runs(tmp_path_factory) -> dict[str, tuple[tuple[int, str], Path]]:
         fault, seed = LIVE[name]
         scenario = write_scenario(tmp / f'{name}.yaml', [fault])
         out = tmp / name
-        proc = run_all('--scenario', str(scenario), '--seed', str(seed), '--out', str(out))
+        proc = run_all('--scenario', str(scenario), '--seed', str(seed), '--out', str(out),
+                       '--single-process')
         return (proc.returncode, proc.stderr), out
 
     with ThreadPoolExecutor(max_workers=2) as pool:
