@@ -79,6 +79,12 @@ def build_outputs(out: Path, process: str = 'report') -> None:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
 
+def failure_line(exc: BaseException) -> str:
+    """Why the report could not be built, in one line."""
+    text = str(exc).splitlines()[0] if str(exc) else ''
+    return f'report: {type(exc).__name__}: {text}'
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
@@ -89,8 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as exc:  # noqa: BLE001 - one line, the run's outputs stay as they are
-        text = str(exc).splitlines()[0] if str(exc) else ''
-        print(f'report: {type(exc).__name__}: {text}', file=sys.stderr)
+        print(failure_line(exc), file=sys.stderr)
         return 1
     return 0
 

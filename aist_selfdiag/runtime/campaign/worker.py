@@ -75,14 +75,13 @@ def _build_report(run_dir: Path) -> str:
     """The run's report.json (and report.md, and figures if asked), built in this process:
     its libraries stay loaded from one run to the next. The table goes to the run's
     stdout.txt, as run_all.py would have printed it. Returns '' or the one-line reason."""
-    from aist_selfdiag.report.job import build_outputs
+    from aist_selfdiag.report.job import build_outputs, failure_line
 
     with open(run_dir / 'stdout.txt', 'a') as out, contextlib.redirect_stdout(out):
         try:
             build_outputs(run_dir, process='campaign_worker')
         except Exception as exc:  # noqa: BLE001 - the run's record says why, in one line
-            text = str(exc).splitlines()[0] if str(exc) else ''
-            return f'report: {type(exc).__name__}: {text}'
+            return failure_line(exc)
     return ''
 
 
