@@ -110,16 +110,17 @@ def run_alone(base: Path, scenario: Path) -> dict[int, dict]:
                        '--single-process', '--knowledge', 'realistic')
         assert proc.returncode == 0, proc.stderr
         out[seed] = {'report': json.loads((d / 'report.json').read_text()),
-                     'truth': read_params_file(d / 'truth.yaml')}
+                     'truth': read_params_file(d / 'truth.yaml'), 'bag': d / 'bag'}
     return out
 
 
 def interrupt_and_resume(base: Path, scenario: Path) -> SimpleNamespace:
-    """One local worker; runs 0-1 fail on purpose (a 1 ms lockstep deadline), runs 2-3
-    are seeds 1-2 with the default deadline. SIGINT once run 2 is recorded (run 3 has
-    started then), then --resume."""
+    """One local worker; runs 0-2 fail on purpose (a 1 ms lockstep deadline), runs 3-5
+    are seeds 1-3 with the default deadline. SIGINT once run 3 is recorded: run 4 has
+    started then, and run 5 cannot end before the campaign stops (a run lasts a few
+    seconds). Then --resume."""
     folder = base / 'interrupted'
-    proc = start_campaign('--scenario', str(scenario), '--seeds', '2', '--jobs', '1',
+    proc = start_campaign('--scenario', str(scenario), '--seeds', '3', '--jobs', '1',
                           '--sweep', 'sim.lockstep_deadline_s=0.001,30', '--out', str(folder),
                           log=base / 'interrupted.log')
     wait_for('a finished run', lambda: any(r['status'] == 'ok' for r in records(folder)),
@@ -181,7 +182,8 @@ def cluster_campaign(base: Path, scenario: Path, pool: ThreadPoolExecutor) -> Si
                               log=base / 'cluster.log')
         procs.append(camp)
         w1 = workers['w1'].pid
-        run = wait_for('a run on w1', lambda: [c for c in children(w1)
+        # a run is forked from w1's forkserver and shows run_all.py's command line
+        run = wait_for('a run on w1', lambda: [c for c in descendants(w1)
                                                if 'run_all.py' in _cmd(c)], 120)[0]
         run_cmd = _cmd(run)
         time.sleep(2.0)  # well inside the run
@@ -251,6 +253,9 @@ def test_campaign_estimates_equal_the_same_seeds_run_alone(campaigns):
         assert r['truth'] == alone['report']['truth']
         truth = {k: v for k, v in alone['truth'].items() if k != 'truth.environment.table'}
         assert r['dispersion'] == truth
+        # a campaign run and its graph are forks of a warm process; run alone, two new
+        # interpreters: the same bag
+        assert bag_messages(Path(r['out']) / 'bag') == bag_messages(alone['bag']), r['seed']
     # another seed, another draw: the comparison can fail
     assert runs[0]['dispersion'] != runs[1]['dispersion']
     assert runs[0]['calibration'] != runs[1]['calibration']
@@ -299,21 +304,21 @@ def test_sigint_keeps_finished_runs_and_resume_does_only_the_missing(campaigns):
     assert it.left == []  # no process of the campaign is left
     kept = it.after['runs']
     failed = [r for r in kept if r['status'] == 'failed']
-    assert [r['index'] for r in failed] == [0, 1]
+    assert [r['index'] for r in failed] == [0, 1, 2]
     assert all(r['exit_code'] == 1 and r['reason'].startswith('no progress for 0.001 s')
                for r in failed)
     assert any(r['status'] == 'ok' for r in kept)
     missing = {p['index'] for p in it.after['plan']} - {r['index'] for r in kept}
     assert missing and it.after['sessions'][0]['interrupted']
     # --resume: the missing runs only; the kept records untouched
-    assert it.resumed.returncode == 1, it.resumed.stderr  # the two failed runs stay failed
+    assert it.resumed.returncode == 1, it.resumed.stderr  # the failed runs stay failed
     assert 'run 0 (seed 1) failed: no progress for 0.001 s' in it.resumed.stderr
     final = it.final
-    assert [r['index'] for r in final['runs']] == [0, 1, 2, 3]
+    assert [r['index'] for r in final['runs']] == [0, 1, 2, 3, 4, 5]
     assert [r for r in final['runs'] if r['index'] not in missing] == kept
     assert {r['index'] for r in final['runs'] if r['session'] == 2} == missing
     assert final['sessions'][1]['submitted'] == len(missing)
-    for r in final['runs'][2:]:  # the default deadline: the same runs as run alone
+    for r in final['runs'][3:]:  # the default deadline: the same runs as run alone
         assert r['calibration'] == estimates(campaigns.alone[r['seed']]['report']
                                              ['calibration'])
 

@@ -15,6 +15,10 @@ LOCK_DIR = Path(tempfile.gettempdir()) / 'aist_selfdiag-domains'
 # Writers' heartbeat 0.1 s (see the file); an environment's own profile is kept.
 LOCAL_DDS_PROFILE = Path(__file__).resolve().parent.parent / 'config' / 'dds' / 'local.xml'
 DOMAIN_IDS = range(1, 101)  # Fast DDS on Linux: 0..101 (port arithmetic); 0 left alone
+# Start the composed graph as a fork of this process instead of a new interpreter: set by
+# a campaign's warm start (campaign.warm), whose process has the node modules loaded and
+# has not started rclpy, so the graph skips its imports. The same code runs either way.
+FORK_COMPOSED = False
 
 
 class DomainLease:
@@ -73,8 +77,11 @@ class NodeProcess:
             cmd = [sys.executable, '-m', f'aist_selfdiag.nodes.{name}', '--ros-args', *args,
                    '-r', f'__node:={name}']
         self.cmd = cmd
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=env)
+        if composed and FORK_COMPOSED:
+            self.proc = ForkedGraph(cmd, self._log, env)
+        else:
+            self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, env=env)
         self.pid = self.proc.pid
 
         self.usage: dict[str, float] | None = None
@@ -153,6 +160,59 @@ class NodeProcess:
                 break
         self._log.close()
         return self.poll()
+
+
+class ForkedGraph:
+    """The composed graph (``runtime.composed``) in a fork of this process, with what a
+    Popen of ``cmd`` would give: pid, returncode, poll(). The child takes the environment
+    and the log as stdout and stderr, runs composed.main with cmd's arguments, shows cmd
+    as its title (ps) and exits with its code; it never returns into the caller's stack."""
+
+    def __init__(self, cmd: list[str], log, env: dict[str, str]):
+        from setproctitle import setproctitle
+
+        from aist_selfdiag.runtime import composed
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self.returncode: int | None = None
+        self.pid = os.fork()
+        if self.pid:
+            return
+        code = 1
+        try:
+            setproctitle(' '.join(cmd))  # before the environment changes (its memory)
+            for sig in (signal.SIGINT, signal.SIGTERM):  # run_nodes sets its own
+                signal.signal(sig, signal.SIG_DFL)
+            os.environ.clear()
+            os.environ.update(env)
+            null = os.open(os.devnull, os.O_RDONLY)
+            os.dup2(null, 0)
+            os.dup2(log.fileno(), 1)
+            os.dup2(log.fileno(), 2)
+            sys.stdout = open(1, 'w', buffering=1, closefd=False)  # noqa: SIM115
+            sys.stderr = open(2, 'w', buffering=1, closefd=False)  # noqa: SIM115
+            sys.argv = [composed.__file__, *cmd[3:]]
+            try:
+                composed.main()
+                code = 0
+            except SystemExit as exc:
+                code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+        except BaseException as exc:  # noqa: BLE001 - the child must not return
+            print(f'graph: {type(exc).__name__}: {exc}', file=sys.stderr)
+        finally:
+            try:
+                sys.stdout.flush()
+                sys.stderr.flush()
+            finally:
+                os._exit(code)
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
 
 
 def wait_all(procs: list[NodeProcess], timeout: float) -> None:

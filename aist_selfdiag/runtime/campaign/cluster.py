@@ -108,7 +108,9 @@ def open_cluster(scheduler: str | None, jobs: int, timeout_s: float):
 
     # One task per worker thread at a time, the rest queued at the scheduler: a run goes
     # to the next free worker, and a lost worker takes only its running run with it.
-    dask.config.set({'distributed.scheduler.worker-saturation': 1.0})
+    # Workers that are not daemonic may start the runs warm, as forks (campaign.warm).
+    dask.config.set({'distributed.scheduler.worker-saturation': 1.0,
+                     'distributed.worker.daemon': False})
     # ':0': the scheduler's HTTP routes on a free port (8787 may be another cluster's)
     cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                            dashboard_address=':0', silence_logs=logging.ERROR)

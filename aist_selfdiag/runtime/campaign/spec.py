@@ -34,13 +34,6 @@ CANCEL_POLL_S = 2.0        # how often a running task asks whether the campaign 
 SCENARIO_FIELDS = ('rate_deg_s', 'turns')
 ESTIMATE_KEYS = ('scale_factor_error', 'bias_rad_s', 'misalignment_rad', 'time_offset_s',
                  'asymmetric_scale_factor', 'sigma', 'not_estimated', 'fixed')
-# Starts a run so that it receives SIGTERM when the task's thread (the Dask worker) dies,
-# whatever kills it: the run then stops its nodes itself (run_all.py handles SIGTERM).
-LAUNCHER = ('import ctypes, os, signal, sys\n'
-            'ctypes.CDLL(None).prctl(1, int(signal.SIGTERM))\n'   # PR_SET_PDEATHSIG
-            'if os.getppid() != int(sys.argv[1]):\n'
-            '    sys.exit(143)\n'
-            'os.execv(sys.executable, [sys.executable] + sys.argv[2:])\n')
 _REVISION: str | None = None
 
 

@@ -1,5 +1,5 @@
-"""One run of a campaign, on a Dask worker: run_all.py --single-process in its own run folder,
-stopped with the campaign, and its record.
+"""One run of a campaign, on a Dask worker: run_all.py --single-process in its own run folder
+(forked warm, see ``warm``), stopped with the campaign, and its record.
 """
 
 from __future__ import annotations
@@ -8,20 +8,16 @@ import contextlib
 import json
 import os
 import shutil
-import signal
 import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from aist_selfdiag.runtime.campaign import warm
 from aist_selfdiag.runtime.campaign.records import bag_digest, claim_dir
 from aist_selfdiag.runtime.campaign.spec import (
     CANCEL_POLL_S,
     ESTIMATE_KEYS,
-    LAUNCHER,
-    RUN_ALL,
     code_revision,
     utc_now,
 )
@@ -89,7 +85,8 @@ def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one seed of the campaign (a Dask task; also called directly by --rerun).
 
     Writes the run's inputs into its own folder under spec['out_root'], starts
-    run_all.py --single-process there (it leases a free ROS domain itself) and returns
+    run_all.py --single-process there (forked from the worker's warm process; it leases a
+    free ROS domain itself) and returns
     the run's record; status 'ok', 'failed' (with the one-line reason) or 'cancelled'
     (the campaign was stopped, or the run was signalled: not a result).
     """
@@ -103,17 +100,17 @@ def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
     inputs.mkdir()
     scenario = inputs / f"{spec['scenario_name']}.yaml"
     scenario.write_text(spec['scenario_text'])
-    cmd = [str(RUN_ALL), '--scenario', str(scenario), '--seed', str(spec['seed']),
+    args = ['--scenario', str(scenario), '--seed', str(spec['seed']),
            '--out', str(run_dir), '--knowledge', spec['knowledge'], '--single-process',
            '--no-progress', '--no-report',  # the report is built below, in this process
            # one environment table for the campaign's runs (same orbit, epoch and duration)
            '--environment-cache', str(Path(spec['out_root']) / 'environment_cache')]
     if not spec.get('figures'):  # the campaign draws its own; --rerun K draws the run's
-        cmd.append('--no-figures')
+        args.append('--no-figures')
     if spec['params_text'] is not None:
         overlay = inputs / 'params.yaml'
         overlay.write_text(spec['params_text'])
-        cmd += ['--params', str(overlay)]
+        args += ['--params', str(overlay)]
     env = dict(os.environ)
     env.update({'OMP_NUM_THREADS': '1', 'OPENBLAS_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'})
     record: dict[str, Any] = {
@@ -123,23 +120,19 @@ def execute_run(spec: dict[str, Any]) -> dict[str, Any]:
         'session': spec['session'],
     }
     t0 = time.monotonic()
-    with open(run_dir / 'stdout.txt', 'w') as out, open(run_dir / 'stderr.txt', 'w') as err:
-        proc = subprocess.Popen([sys.executable, '-c', LAUNCHER, str(os.getpid()), *cmd],
-                                stdout=out, stderr=err, stdin=subprocess.DEVNULL, env=env,
-                                start_new_session=True, cwd=str(run_dir))
-        asked_at = time.monotonic()
-        cancelled = False
-        while True:
-            try:
-                code = proc.wait(timeout=0.5)
-                break
-            except subprocess.TimeoutExpired:
-                pass
-            if not cancelled and time.monotonic() - asked_at > CANCEL_POLL_S:
-                asked_at = time.monotonic()
-                if stop():
-                    cancelled = True
-                    proc.send_signal(signal.SIGTERM)
+    proc = warm.start_run(args, run_dir, run_dir / 'stdout.txt', run_dir / 'stderr.txt', env)
+    asked_at = time.monotonic()
+    cancelled = False
+    while True:
+        proc.join(timeout=0.5)
+        if proc.exitcode is not None:
+            code = proc.exitcode
+            break
+        if not cancelled and time.monotonic() - asked_at > CANCEL_POLL_S:
+            asked_at = time.monotonic()
+            if stop():
+                cancelled = True
+                proc.terminate()  # SIGTERM: run_all.py stops its nodes itself
     record['wall_s'] = time.monotonic() - t0
     record['exit_code'] = code
     if cancelled or code < 0 or code >= 128:
