@@ -9,7 +9,7 @@ import sys
 import pytest
 from conftest import ROOT
 
-from aist_selfdiag.runtime.orchestrator import Progress
+from aist_selfdiag.runtime.progress import Progress
 
 SCRIPTS = ROOT / 'scripts'
 

@@ -11,8 +11,8 @@ import pytest
 from aist_selfdiag.runtime import external
 from aist_selfdiag.runtime.config import ConfigError
 from aist_selfdiag.runtime.graph import LIVE_NODES
-from aist_selfdiag.runtime.orchestrator import external_nodes
 from aist_selfdiag.runtime.processes import LOCAL_DDS_PROFILE
+from aist_selfdiag.runtime.session import external_nodes
 
 NS = '{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}'
 

@@ -204,7 +204,7 @@ def test_the_scenario_reaches_the_calibrator_as_parameters():
     with the same candidates, turn count and budget (the live graph's path, without ROS)."""
     from aist_selfdiag.nodes.calibrator import adaptive_phases
     from aist_selfdiag.runtime.config import load_params
-    from aist_selfdiag.runtime.orchestrator import adaptive_params
+    from aist_selfdiag.runtime.live_run import adaptive_params
     from aist_selfdiag.runtime.scenario import load_scenario
 
     sc = load_scenario('quick_adaptive')

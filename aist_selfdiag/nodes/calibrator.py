@@ -34,7 +34,6 @@ least-squares calibrator's state and publishes it on /calibration/turn stamped t
 from __future__ import annotations
 
 import math
-import struct
 from collections import deque
 from itertools import islice
 
@@ -44,7 +43,14 @@ from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import Imu
 
 from aist_selfdiag.common.quaternion import check_quaternion
-from aist_selfdiag.common.units import ARCSEC, DEG_RT_H
+from aist_selfdiag.common.units import DEG_RT_H
+from aist_selfdiag.nodes.calibrator_messages import (
+    FieldReader,
+    diagnostic_status,
+    result_message,
+    stamp_text,
+    star_tracker_status,
+)
 from aist_selfdiag.onboard.calibration import (
     CalibrationEstimate,
     LsqCalibrator,
@@ -56,7 +62,6 @@ from aist_selfdiag.onboard.calibration.estimate import correct_rate_floats
 from aist_selfdiag.onboard.diagnosis import (
     ERROR,
     LEVEL_NAMES,
-    OK,
     ChannelMonitor,
 )
 from aist_selfdiag.onboard.faults import (
@@ -190,8 +195,8 @@ class CalibratorNode(SimNode):
             self._still_ticks = 0
             self.create_timer(0.1, self._report_waiting,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._read_imu = _FieldReader(wire.IMU_ANGULAR_VELOCITY, 'sensor_msgs/msg/Imu')
-        self._read_star = _FieldReader(wire.QUATERNION_STAMPED,
+        self._read_imu = FieldReader(wire.IMU_ANGULAR_VELOCITY, 'sensor_msgs/msg/Imu')
+        self._read_star = FieldReader(wire.QUATERNION_STAMPED,
                                        'geometry_msgs/msg/QuaternionStamped')
         self.subscribe('/fog/imu', Imu, self.on_imu, raw=True)
         self.subscribe('/star_tracker/attitude', QuaternionStamped, self.on_star, raw=True)
@@ -691,7 +696,7 @@ class CalibratorNode(SimNode):
         name, phase = next(((n, ph) for t0, t1, n, ph in self.adaptive if t0 <= t <= t1),
                            ('', None))
         if phase is None:
-            self.get_logger().error(f'plan_turn at {_time(t)} s: no adaptive phase then')
+            self.get_logger().error(f'plan_turn at {stamp_text(t)} s: no adaptive phase then')
             return
         d = phase.next(self.lsq, t * 1e-9)
         turn = d.turn
@@ -725,8 +730,8 @@ class CalibratorNode(SimNode):
             if fault is not None:
                 level = ERROR
                 message = (f'ERROR: {DESCRIPTION[fault.kind]} found at '
-                           f'{_time(fault.detected_ns)} s; its data from '
-                           f'{_time(fault.onset_ns)} s on are not used')
+                           f'{stamp_text(fault.detected_ns)} s; its data from '
+                           f'{stamp_text(fault.onset_ns)} s on are not used')
             values = {
                 'mismatch_deg_s': ch.mismatch_rad_s * RAD2DEG,
                 'last_mismatch_deg_s': ch.last_mismatch_rad_s * RAD2DEG,
@@ -739,8 +744,8 @@ class CalibratorNode(SimNode):
                 'beta_arcsec': misalignment[i, 1] * RAD2DEG * 3600.0,
                 'calibration_applied': self.is_applied,
                 'fault': 'none' if fault is None else fault.kind,
-                'fault_onset_s': '' if fault is None else _time(fault.onset_ns),
-                'fault_detected_s': '' if fault is None else _time(fault.detected_ns),
+                'fault_onset_s': '' if fault is None else stamp_text(fault.onset_ns),
+                'fault_detected_s': '' if fault is None else stamp_text(fault.detected_ns),
                 'fault_statistic': '' if fault is None else fault.statistic,
                 'configured_arw_deg_rt_h': self.arw_datasheet[i] / DEG_RT_H,
                 'arw_in_use_deg_rt_h': float(self.lsq.arw[i]) / DEG_RT_H,
@@ -748,129 +753,18 @@ class CalibratorNode(SimNode):
             warning = next((w for w in self.faults.warnings if w.channel == i), None)
             if warning is not None:
                 values.update({
-                    'warning': warning.kind, 'warning_s': _time(warning.t_ns),
+                    'warning': warning.kind, 'warning_s': stamp_text(warning.t_ns),
                     'warning_ratio': warning.ratio,
                     'measured_arw_deg_rt_h':
                         warning.measured_sigma_rad_s * math.sqrt(self.dt) / DEG_RT_H})
-            statuses.append(_status(level, f'fog/channel_{i + 1}', message, f'FOG{i + 1}',
+            statuses.append(diagnostic_status(level, f'fog/channel_{i + 1}', message, f'FOG{i + 1}',
                                     values))
-        statuses.append(self._star_tracker_status())
+        statuses.append(star_tracker_status(self.faults, self.lsq.star_tracker_sigma))
         msg = wire.make('diagnostic_msgs/msg/DiagnosticArray',
                         header=wire.Header(stamp=wire.stamp(t), frame_id='fog'),
                         status=statuses)
         self.pub_diag(msg)
 
-    def _star_tracker_status(self):
-        """The star tracker's entry: ERROR while no valid attitude has come for too long."""
-        now = self.faults.dropout
-        last = self.faults.dropouts[-1] if self.faults.dropouts else None
-        if now is not None:
-            level = ERROR
-            message = (f'ERROR: no valid attitude since {_time(now.onset_ns)} s '
-                       f'(found at {_time(now.detected_ns)} s)')
-        else:
-            level = OK
-            message = 'OK: valid attitudes' + (
-                '' if last is None else f'; last dropout {_time(last.onset_ns)}-'
-                                        f'{_time(last.end_ns)} s')
-        t_valid = self.faults.last_valid_ns
-        sigma_in_use = self.lsq.star_tracker_sigma
-        values = {
-            'last_valid_s': '' if t_valid is None else _time(t_valid),
-            'dropouts': len(self.faults.dropouts),
-            'sigma_cross_in_use_arcsec': sigma_in_use[0] / ARCSEC,
-            'sigma_about_in_use_arcsec': sigma_in_use[1] / ARCSEC,
-            'dropout_last_valid_s': '' if last is None else _time(last.onset_ns),
-            'dropout_detected_s': '' if last is None else _time(last.detected_ns),
-            'dropout_end_s': '' if last is None or last.end_ns is None else _time(last.end_ns),
-        }
-        return _status(level, 'star_tracker', message, 'star_tracker', values)
-
-
-class _FieldReader:
-    """_fields for one message type in one unpack: the layout for the last frame_id length
-    seen is kept (a replayed bag's messages all have the same)."""
-
-    def __init__(self, field: tuple[int, int], msgtype: str) -> None:
-        self.field, self.msgtype = field, msgtype
-        self.n = -1
-        self.layout: struct.Struct | None = None
-
-    def __call__(self, data: bytes) -> tuple[int, tuple]:
-        layout = self.layout
-        if layout is not None and len(data) >= layout.size:
-            r = layout.unpack_from(data)
-            if r[0] == 0 and r[1] == 1 and r[4] == self.n:
-                return r[2] * 1_000_000_000 + r[3], r[5:]
-        if len(data) >= 16 and data[0] == 0 and data[1] == 1:
-            n = int.from_bytes(data[12:16], 'little')
-            first, count = self.field
-            at = 4 + ((12 + n + 7) & ~7) + first
-            self.n, self.layout = n, struct.Struct(f'<BB2xiII{at - 16}x{count}d')
-        return _fields(data, self.field, self.msgtype)
-
-
-def _fields(data: bytes, field: tuple[int, int], msgtype: str) -> tuple[int, tuple]:
-    """(stamp ns, values) of a raw Imu (angular velocity) or QuaternionStamped message."""
-    got = wire.stamped_floats(data, field)
-    if got is not None:
-        return got
-    msg = wire.deserialize(data, msgtype)
-    v = msg.angular_velocity if hasattr(msg, 'angular_velocity') else msg.quaternion
-    values = (v.x, v.y, v.z) if hasattr(msg, 'angular_velocity') else (v.x, v.y, v.z, v.w)
-    return wire.stamp_ns(msg.header), values
-
-
-_DIAGNOSTIC_STATUS = wire.TYPES['diagnostic_msgs/msg/DiagnosticStatus']
-_KEY_VALUE = wire.TYPES['diagnostic_msgs/msg/KeyValue']
-
-
-def _status(level: int, name: str, message: str, hardware_id: str, values: dict):
-    """A diagnostic_msgs/DiagnosticStatus with its values as key/value strings (every
-    field given, so built directly rather than from a copied default)."""
-    return _DIAGNOSTIC_STATUS(
-        level=level, name=name, message=message, hardware_id=hardware_id,
-        values=[_KEY_VALUE(key=k, value=_fmt(v)) for k, v in values.items()])
-
-
-def _time(t_ns: int) -> str:
-    """Seconds of a stamp, exactly to the millisecond (diagnostics values)."""
-    return f'{t_ns // 1_000_000 / 1000:.3f}'
-
-
-def _fmt(v) -> str:
-    if isinstance(v, str):
-        return v
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, int):
-        return str(v)
-    return f'{v:.6g}'
-
-
-def result_message(est: CalibrationEstimate, t: int, source: str, applied: bool):
-    """/calibration/result from an estimate."""
-    return wire.make(
-        'aist_selfdiag_msgs/msg/CalibrationResult',
-        header=wire.Header(stamp=wire.stamp(t), frame_id='fog'),
-        method=est.method, source=source, samples=int(est.samples),
-        intervals=int(est.intervals),
-        scale_factor_error=np.asarray(est.scale_factor_error, float),
-        scale_factor_k=np.asarray(est.scale_factor_k, float),
-        bias_rad_s=np.asarray(est.bias_rad_s, float),
-        misalignment_rad=np.asarray(est.misalignment_rad, float).reshape(-1),
-        axes_body=np.asarray(est.axes_body, float).reshape(-1),
-        measurement_matrix=np.asarray(est.measurement_matrix, float).reshape(-1),
-        sigma_scale_factor_error=np.asarray(est.sigma_scale_factor_error, float),
-        sigma_bias_rad_s=np.asarray(est.sigma_bias_rad_s, float),
-        sigma_misalignment_rad=np.asarray(est.sigma_misalignment_rad, float).reshape(-1),
-        applied=applied,
-        time_offset_s=float(est.time_offset_s),
-        sigma_time_offset_s=float(est.sigma_time_offset_s),
-        asymmetric_scale_factor=np.asarray(est.asymmetric_scale_factor, float),
-        sigma_asymmetric_scale_factor=np.asarray(est.sigma_asymmetric_scale_factor, float),
-        bias_now_rad_s=np.asarray(est.bias_now_rad_s, float),
-        sigma_bias_now_rad_s=np.asarray(est.sigma_bias_now_rad_s, float))
 
 def adaptive_phases(p: dict, planner: TurnPlanner) -> list[tuple[int, int, str, AdaptivePhase]]:
     """The run's adaptive phases, (budget start ns, budget end ns, name, phase) each:

@@ -193,7 +193,8 @@ def variants(scenario_text: str, params_text: str | None, sweep: dict[str, Any] 
 
 def validate_variant(var: dict[str, Any], seed: int, knowledge: str, tmp: Path) -> None:
     """Everything run_all.py checks before a node starts (ConfigError, one line)."""
-    from aist_selfdiag.runtime.orchestrator import LiveRun, parse_args
+    from aist_selfdiag.runtime.live_run import LiveRun
+    from aist_selfdiag.runtime.orchestrator import parse_args
 
     scn = tmp / 'scenario.yaml'
     scn.write_text(var['scenario'])

@@ -45,11 +45,12 @@ _context: multiprocessing.context.BaseContext | None = None
 
 def context() -> multiprocessing.context.BaseContext:
     """The worker's forkserver context, with the run's modules (``preload``) loaded in the
-    server (it starts at the first run)."""
+    server (it starts at the first run). '__main__' is multiprocessing's own default: the
+    server imports the main module once, so that no run imports it again."""
     global _context
     if _context is None:
         _context = multiprocessing.get_context('forkserver')
-        _context.set_forkserver_preload([PRELOAD, __name__])
+        _context.set_forkserver_preload(['__main__', PRELOAD, __name__])
     return _context
 
 
