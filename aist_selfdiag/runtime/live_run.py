@@ -35,9 +35,7 @@ from aist_selfdiag.runtime.scenario import Scenario, load_scenario, resolve_axis
 from aist_selfdiag.runtime.session import (
     GraphSession,
     RunFailed,
-    dds_profile,
     default_out,
-    external_nodes,
 )
 from aist_selfdiag.runtime.stamps import from_msg
 from aist_selfdiag.runtime.validation import validate_params
@@ -68,12 +66,7 @@ class LiveRun:
         self.bag = self.out / 'bag'
         if self.bag.exists():
             raise ConfigError(f'output {self.bag} exists; choose another --out')
-        self.session = GraphSession(self.params, self.out, graph.LIVE_NODES,
-                                    single_process=args.single_process,
-                                    external_names=external_nodes(args.external,
-                                                                  graph.LIVE_NODES),
-                                    profile=dds_profile(args.dds_profile),
-                                    external_wait_s=args.external_wait)
+        self.session = GraphSession.from_args(self.params, self.out, graph.LIVE_NODES, args)
         self.plans_sent = 0
         self.worst_channel: int | None = None
         self.verdicts: list[dict[str, Any]] = []

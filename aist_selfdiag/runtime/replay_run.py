@@ -23,9 +23,7 @@ from aist_selfdiag.runtime.progress import Progress
 from aist_selfdiag.runtime.session import (
     GraphSession,
     RunFailed,
-    dds_profile,
     default_out,
-    external_nodes,
 )
 from aist_selfdiag.runtime.validation import validate_params
 
@@ -55,12 +53,7 @@ class ReplayRun:
         self.bag_summary = self.bag.summary()
         self.bag = None  # the player reads it again; the nodes fork from a small process
         self.out = args.out or default_out()
-        self.session = GraphSession(self.params, self.out, graph.REPLAY_NODES,
-                                    single_process=args.single_process,
-                                    external_names=external_nodes(args.external,
-                                                                  graph.REPLAY_NODES),
-                                    profile=dds_profile(args.dds_profile),
-                                    external_wait_s=args.external_wait)
+        self.session = GraphSession.from_args(self.params, self.out, graph.REPLAY_NODES, args)
         self.session.progress_node = 'calibrator'
         self.show_progress = not args.no_progress
 

@@ -120,6 +120,15 @@ class GraphSession:
         self.stopping = False
         self._rss_sampled = 0.0
 
+
+    @classmethod
+    def from_args(cls, params: dict[str, Any], out: Path, nodes: tuple[str, ...],
+                  args) -> GraphSession:
+        """A session shaped by run_all.py's options: --single-process, --external,
+        --dds-profile and --external-wait."""
+        return cls(params, out, nodes, single_process=args.single_process,
+                   external_names=external_nodes(args.external, nodes),
+                   profile=dds_profile(args.dds_profile), external_wait_s=args.external_wait)
     def start(self, lease: DomainLease, extra: dict[str, Any],
               truth: dict[str, Any] | None = None) -> None:
         """Write OUT/params.yaml (nominal: every node) and OUT/truth.yaml (the drawn truth, in
