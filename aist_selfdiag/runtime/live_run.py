@@ -256,9 +256,9 @@ class LiveRun:
         s.sync('sync', t, ('calibrator',))
         t_ns = int(round(t * 1e9))
         deadline = time.monotonic() + 5.0
-        while t_ns not in s.diagnostics and time.monotonic() < deadline:
+        while not s.has_diagnostic(t_ns) and time.monotonic() < deadline:
             s.spin(0.05)
-        msg = s.diagnostics.get(t_ns)
+        msg = s.diagnostic(t_ns)
         if msg is None:
             return None
         levels, mismatch, healthy = [], [], []

@@ -106,7 +106,7 @@ class ReplayRun:
             raise RunFailed('the calibrator published no result')
         summary = self.bag_summary
         span = self.t_last - self.t_first
-        diags = [self.session.diagnostics[k] for k in sorted(self.session.diagnostics)]
+        diags = self.session.all_diagnostics()
         doc = {
             'source': str(self.bag_path),
             'imu_topic': self.imu_topic, 'attitude_topic': self.attitude_topic,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import signal
+import struct
 import sys
 import time
 from collections.abc import Iterator
@@ -109,7 +110,10 @@ class GraphSession:
         self.ready: set[str] = set()
         self.status: dict[str, Any] = {}
         self.acks: dict[tuple[str, int], Any] = {}
-        self.diagnostics: dict[int, Any] = {}
+        # /diagnostics by stamp (ns) as CDR, decoded only when read (diagnostic()): a replay
+        # receives one every 10 s of bag, and decoding them all took most of this process's
+        # CPU while the calibrator and the player wanted the cores
+        self._diagnostics: dict[int, bytes] = {}
         self.turns: dict[int, Any] = {}  # /calibration/turn by stamp, ns
         self.results: list[Any] = []
         self.progress_time = 0.0
@@ -203,8 +207,9 @@ class GraphSession:
                                       graph.CONTROL_QOS)
         self.node.create_subscription(NodeReport, graph.REPORT_TOPIC, self._on_report,
                                       graph.CONTROL_QOS)
+        self._diagnostic_type = DiagnosticArray
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
-                                      graph.DATA_QOS)
+                                      graph.DATA_QOS, raw=True)
         self.node.create_subscription(CalibrationResult, '/calibration/result',
                                       self.results.append, graph.DATA_QOS)
         self.node.create_subscription(TurnDecision, '/calibration/turn', self._on_turn,
@@ -216,8 +221,24 @@ class GraphSession:
     def _on_turn(self, msg) -> None:
         self.turns[from_msg(msg.header.stamp)] = msg
 
-    def _on_diagnostics(self, msg) -> None:
-        self.diagnostics[from_msg(msg.header.stamp)] = msg
+    def _on_diagnostics(self, data: bytes) -> None:
+        sec, nanosec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
+        self._diagnostics[sec * 1_000_000_000 + nanosec] = data
+
+    def has_diagnostic(self, t_ns: int) -> bool:
+        """Whether /diagnostics stamped t_ns has arrived."""
+        return t_ns in self._diagnostics
+
+    def diagnostic(self, t_ns: int) -> Any | None:
+        """The /diagnostics message stamped t_ns (diagnostic_msgs/DiagnosticArray), or None."""
+        from rclpy.serialization import deserialize_message
+
+        data = self._diagnostics.get(t_ns)
+        return None if data is None else deserialize_message(data, self._diagnostic_type)
+
+    def all_diagnostics(self) -> list[Any]:
+        """Every /diagnostics message received, in stamp order."""
+        return [self.diagnostic(t) for t in sorted(self._diagnostics)]
 
     def _on_status(self, msg) -> None:
         self.status[msg.node] = msg
