@@ -16,6 +16,7 @@ from conftest import ROOT, RUN_ALL, run_all
 
 from aist_selfdiag.plant.star_tracker import StarTrackerParams
 from aist_selfdiag.plant.synthetic import out_and_back_plan
+from aist_selfdiag.runtime.config import load_params
 from aist_selfdiag.runtime.processes import DomainLease
 
 TOPICS = ('--imu-topic', bag_factory.IMU_TOPIC, '--attitude-topic', bag_factory.ATTITUDE_TOPIC)
@@ -75,6 +76,37 @@ def test_foreign_bag_every_estimate_within_three_sigma(tmp_path):
         assert np.all(np.abs(err) <= 3 * sig), (key, err / sig)
     # the defaults differ from this bag's errors: a default-biased result would fail above
     assert not np.allclose(_flat(truth['scale_factor_error']), [1.5e-3, -1.0e-3, 2.5e-3])
+
+
+def test_the_count_in_flight_bounds_the_player_and_changes_no_estimate(tmp_path):
+    """A 200 Hz gyro (the fastest accepted) with the player allowed only 300 messages the
+    calibrator has not yet acknowledged: every message arrives, and both methods give
+    what the default flow control gives. The count is what keeps a fast bag's messages
+    within the data topics' history over DDS."""
+    bag = tmp_path / 'fast_bag'
+    bag_factory.write_foreign_bag(bag, seed=5, fog=bag_factory.foreign_fog(200.0),
+                                  gyro_hz=200.0, st_hz=4.0, imu_topic='/imu/data',
+                                  attitude_topic='/st/attitude', hold0_s=40.0,
+                                  plan=out_and_back_plan(angle_deg=30.0, dwell_s=20.0))
+    topics = ('--imu-topic', '/imu/data', '--attitude-topic', '/st/attitude')
+    overlay = tmp_path / 'in_flight.yaml'
+    overlay.write_text('/**:\n  ros__parameters:\n    replay.max_in_flight: 300\n')
+    runs = [replay(bag, tmp_path / name, *topics, *extra)
+            for name, extra in (('default', ()), ('bounded', ('--params', str(overlay))))]
+    for proc, _ in runs:
+        assert proc.returncode == 0, proc.stderr
+    (_, a), (_, b) = runs
+    samples = a['bag']['samples']
+    assert a['messages_sent'] == b['messages_sent'] == samples['gyro'] + samples['attitude']
+    assert samples["gyro"] > 50 * 300  # many times the count allowed in flight
+    for method in ('lsq', 'paper'):
+        x, y = a['calibration'][method], b['calibration'][method]
+        assert x['samples'] == y['samples'] and x['intervals'] == y['intervals']
+        for key in ('scale_factor_error', 'bias_rad_s', 'misalignment_rad'):
+            u, v = _flat(x[key]), _flat(y[key])
+            if method == 'lsq':
+                assert np.all(np.isfinite(u)), key
+            np.testing.assert_allclose(v, u, rtol=1e-9, atol=0.0, equal_nan=True, err_msg=key)
 
 
 def test_foreign_bag_replays_to_its_injected_latency(tmp_path):
@@ -154,12 +186,14 @@ def _listen(domain_env: dict, out: Path) -> subprocess.Popen:
 
 
 def test_high_rate_bag_with_long_gaps_replays_without_a_stall(tmp_path):
-    """A 100 Hz gyro, a 2 Hz star tracker, 40 s star-tracker gaps (longer than
-    replay.window_s, 30 s) and NaN samples, through the progress display in a log."""
-    gaps = ((200.0, 240.0), (400.0, 440.0))
+    """A 100 Hz gyro, a 2 Hz star tracker, 70 s star-tracker gaps (longer than
+    replay.window_s, and holding 7,000 gyro messages, more than replay.max_in_flight) and
+    NaN samples, through the progress display in a log."""
+    gaps = ((200.0, 270.0), (400.0, 470.0))
     case = bag_factory.write_high_rate_bag(tmp_path / 'high_rate', duration_s=600.0,
                                            gaps_s=gaps)
-    window_s = 30.0  # replay.window_s in params.yaml
+    window_s = load_params(None)['replay.window_s']
+    assert gaps[0][1] - gaps[0][0] > window_s
     # The run gets the listener's domain: leased here, handed over just before the start.
     lease = DomainLease()
     statuses = tmp_path / 'status.txt'

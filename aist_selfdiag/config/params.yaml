@@ -161,6 +161,9 @@
     # --- replay ----------------------------------------------------------------------------
     replay.window_s: 30.0                     # the player stays this far ahead of the
                                               # calibrator, in bag time (flow control)
+    replay.max_in_flight: 5000                # ... and has at most this many messages sent
+                                              # that the calibrator has not yet received
+                                              # (below the data topics' history, 10000)
 
     # === the plant as built (truth; never given to an on-board node) =====================
     plant.spacecraft.initial_rate_deg_s: [0.05, -0.04, 0.03]   # [paper] small initial rates

@@ -573,8 +573,8 @@ class CalibratorNode(SimNode):
             if self.is_applied and self.tracking:
                 self.apply(self.lsq.estimate())
             self.publish_results(t)
-        if self._due('status', t, self.status_ns):
-            self.send_status('running', 0, t)
+        if self._due('status', t, self.status_ns):  # replay: with the messages received
+            self.send_status('running', 0, t, self.received if self.replay else 0)
         self.fire_checkpoints()
 
     def publish_calibrated_rate(self, t: int, body: tuple[float, float, float]) -> None:

@@ -3,8 +3,10 @@
 Publishes the bag's raw messages unchanged, in stamp order, on /fog/imu and
 /star_tracker/attitude (and /maneuver/phase when the bag has it), with /clock driven from
 the stamps. It runs as fast as the calibrator consumes: it stays at most
-replay.window_s of bag time ahead of the calibrator's reported progress, so nothing
-queues up or is dropped.
+replay.window_s of bag time ahead of the calibrator's reported progress, and has at most
+replay.max_in_flight messages sent that the calibrator has not said it received (its
+statuses carry that count), below the data topics' history depth, so that nothing is
+dropped however fast the bag's sensors are.
 
 A gap in one stream longer than the window (a star-tracker outage) would stop both: the
 calibrator holds the other stream's samples until a later sample of the gapped one
@@ -47,6 +49,8 @@ class PlayerNode(SimNode):
         self.last_t = self.t0
         self.next = 0  # events sent
         self.window_ns = int(round(num(p, 'replay.window_s') * 1e9))
+        self.max_in_flight = int(num(p, 'replay.max_in_flight'))
+        self.received = 0  # messages the calibrator has said it received
         self.clock_ns = int(round(num(p, 'sim.clock_period_s') * 1e9))
         self.next_clock = None
         self.progress_ns = -1
@@ -69,6 +73,7 @@ class PlayerNode(SimNode):
     def on_status(self, msg: SimStatus) -> None:
         if msg.node == 'calibrator':
             self.progress_ns = max(self.progress_ns, int(round(msg.sim_time * 1e9)))
+            self.received = max(self.received, int(msg.steps))
             if msg.state == 'waiting' and int(msg.steps) >= self.next and not self._allowed():
                 # It holds everything sent and, even so, the next message lies beyond the
                 # window: it waits for a sample past a gap. One more window.
@@ -88,9 +93,12 @@ class PlayerNode(SimNode):
 
     def _allowed(self) -> bool:
         """Whether the next message lies within the window ahead of the calibrator's
-        progress (or of the last grant, see the module doc)."""
+        progress (or of the last grant, see the module doc), with fewer than
+        max_in_flight messages on their way."""
         if self.head is None:
             return True
+        if self.next - self.received >= self.max_in_flight:
+            return False
         return self.head[1] - max(self.progress_ns, self.grant_ns, self.t0) <= self.window_ns
 
     def _held(self) -> None:

@@ -64,9 +64,12 @@ COMMAND_TOPIC = '/sim/command'
 STATUS_TOPIC = '/sim/status'
 REPORT_TOPIC = '/sim/node_report'
 
+# A data topic's history: a reader further behind than this many messages loses the oldest
+# (the player keeps its messages in flight below it: replay.max_in_flight).
+DATA_DEPTH = 10000
 DATA_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10000,
+    depth=DATA_DEPTH,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

@@ -22,6 +22,7 @@ from aist_selfdiag.runtime.config import (
     default_params_path,
     read_params_file,
 )
+from aist_selfdiag.runtime.graph import DATA_DEPTH
 from aist_selfdiag.runtime.knowledge import PROFILES
 
 INT64 = 2**63
@@ -107,6 +108,11 @@ def validate_params(params: dict[str, Any]) -> None:
     _integer(params, 'sim.follower_nice', 0)
     _integer(params, 'noise.variance_min_samples', 2)
     _integer(params, 'noise.variance_every', 1)
+    _integer(params, 'replay.max_in_flight', 1)
+    in_flight = _number(params, 'replay.max_in_flight')
+    if in_flight > DATA_DEPTH:
+        raise ConfigError(f'parameter replay.max_in_flight must be at most {DATA_DEPTH} (the '
+                          f"data topics' history), has {in_flight:g}")
     _turn_angles(params, 'calibration.adaptive.angles_deg')
     if _number(params, 'sim.follower_nice') > 19:
         raise ConfigError('parameter sim.follower_nice must be at most 19 (a nice value)')
