@@ -4,7 +4,7 @@ loaded, instead of two new interpreters that import them again.
 A campaign run is ``run_all.py --single-process``: an orchestrator process and the composed
 graph. Started cold, each imports rclpy, numpy, scipy and the project's modules, about a
 second of CPU a run. Here a worker keeps a ``multiprocessing`` forkserver whose process has
-imported them (this module, as its preload) without starting rclpy. Each run is a fork of
+imported them (``preload``) without starting rclpy. Each run is a fork of
 it that runs the orchestrator's ``main`` with run_all.py's arguments, and the orchestrator
 starts its graph as a fork of itself (``processes.FORK_COMPOSED``). A run is still a
 process tree of its own, so a run that fails or hangs cannot take its worker with it; its
