@@ -42,9 +42,15 @@ def alive(pid: int) -> bool:
     return stat.rsplit(')', 1)[1].split()[0] != 'Z'
 
 
-def start_quick(out: Path) -> subprocess.Popen:
+# The runs these tests stop on the way are the paper scenario (12,000 simulated s): long
+# enough that none ends, on however fast a machine, before the dynamics is well under way.
+LONG = ('--scenario', 'paper', '--seed', '5')
+LONG_S = 12000.0
+
+
+def start_long(out: Path) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--no-figures',
-                             '--scenario', 'quick', '--seed', '5', '--out', str(out)], cwd=ROOT,
+                             *LONG, '--out', str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -99,7 +105,7 @@ def assert_bag_intact(bag: Path) -> int:
                                              (signal.SIGTERM, 143, False)])
 def test_signal_stops_cleanly_and_keeps_the_bag(sig, code, to_all, tmp_path):
     out = tmp_path / 'run'
-    proc = start_quick(out)
+    proc = start_long(out)
     kids = wait_running(proc)
     for pid in [proc.pid] + (kids if to_all else []):
         os.kill(pid, sig)
@@ -108,7 +114,7 @@ def test_signal_stops_cleanly_and_keeps_the_bag(sig, code, to_all, tmp_path):
     assert 'Traceback' not in stderr
     assert len([ln for ln in stderr.splitlines() if ln.strip()]) == 1
     n, end = bag_end_s(out / 'bag')
-    assert n > 0 and 0 < end < 1560.0          # messages up to the signal, not the whole run
+    assert n > 0 and 0 < end < LONG_S          # messages up to the signal, not the whole run
     assert assert_bag_intact(out / 'bag') == n
     report = json.loads((out / 'report.json').read_text())
     assert report['status'] == 'interrupted' and report['exit_code'] == code
@@ -119,7 +125,7 @@ def test_signal_stops_cleanly_and_keeps_the_bag(sig, code, to_all, tmp_path):
 
 def test_killed_node_is_named_and_the_run_stops(tmp_path):
     out = tmp_path / 'run'
-    proc = start_quick(out)
+    proc = start_long(out)
     kids = wait_running(proc)
     fog = [k for k in kids if 'aist_selfdiag.nodes.fog ' in cmdline(k)]
     assert len(fog) == 1
@@ -142,7 +148,7 @@ def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
     params.write_text(f'/**:\n  ros__parameters:\n    sim.lockstep_deadline_s: {deadline_s}\n')
     out = tmp_path / 'run'
     proc = subprocess.Popen([sys.executable, str(RUN_ALL), '--no-progress', '--no-figures',
-                             '--scenario', 'quick', '--seed', '5', '--params', str(params),
+                             *LONG, '--params', str(params),
                              '--out', str(out)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     kids = wait_running(proc)
@@ -160,7 +166,7 @@ def test_stalled_node_fails_the_run_at_the_lockstep_deadline(tmp_path):
     report = json.loads((out / 'report.json').read_text())
     assert report['status'] == 'failed' and report['exit_code'] == 1
     n, end_s = bag_end_s(out / 'bag')
-    assert n > 0 and end_s < 1560.0 and assert_bag_intact(out / 'bag') == n
+    assert n > 0 and end_s < LONG_S and assert_bag_intact(out / 'bag') == n
     time.sleep(0.5)
     assert not [k for k in kids if alive(k)], 'node processes survived'
 
@@ -216,7 +222,7 @@ def test_signal_during_start_up_is_an_interruption(tmp_path):
     node process was being started could leave that process running on a released
     domain, where it served the next run.)"""
     out = tmp_path / 'run'
-    proc = start_quick(out)
+    proc = start_long(out)
     deadline = time.monotonic() + 90.0
     kids: list[int] = []
     while time.monotonic() < deadline and not kids and proc.poll() is None:
