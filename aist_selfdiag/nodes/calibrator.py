@@ -10,10 +10,8 @@ every result period, so the bias's slow wander is followed), the estimates on
 
 Samples are processed strictly in stamp order (gyro, then segment start, then star
 tracker at equal stamps), and only once every earlier sample of every stream is known to
-have arrived, so the output never depends on arrival order. Live, the sample grid and the
-per-control-instant /maneuver/phase say what has arrived; in replay (any rates, from the
-player) a sample waits for a later sample of the other stream, and the player's "done"
-lets the last ones through. Without /maneuver/phase the segments come from the data.
+have arrived, so the output never depends on arrival order (nodes.calibrator_inputs).
+Without /maneuver/phase the segments come from the data.
 
 Sensor faults (onboard.faults): the raw readings and every star-tracker sample go first
 through the fast fault checks. A FOG channel found faulty is ERROR from then on and is
@@ -34,7 +32,6 @@ least-squares calibrator's state and publishes it on /calibration/turn stamped t
 from __future__ import annotations
 
 import math
-from collections import deque
 from itertools import islice
 
 import numpy as np
@@ -44,6 +41,7 @@ from sensor_msgs.msg import Imu
 
 from aist_selfdiag.common.quaternion import check_quaternion
 from aist_selfdiag.common.units import DEG_RT_H
+from aist_selfdiag.nodes.calibrator_inputs import GYRO, SEGMENT, StampOrderedInputs
 from aist_selfdiag.nodes.calibrator_messages import (
     FieldReader,
     diagnostic_status,
@@ -90,7 +88,6 @@ from aist_selfdiag_msgs.msg import ManeuverPhase, SimCommand, SimStatus
 
 DEG = math.pi / 180.0
 RAD2DEG = 180.0 / math.pi
-GYRO, SEGMENT, STAR = 0, 1, 2
 NO_ORIENTATION = np.array([-1.0] + [0.0] * 8)
 _NO_ORIENTATION = tuple(NO_ORIENTATION.tolist())
 _NO_ACCELERATION = (0.0, 0.0, 0.0, -1.0) + (0.0,) * 8  # linear acceleration and covariance
@@ -149,16 +146,8 @@ class CalibratorNode(SimNode):
         self.applied: CalibrationEstimate = identity_estimate(fog.nominal_axes)
         self.is_applied = False
         self._set_output_covariance()
-        self.gyro: deque = deque()
-        self.star: deque = deque()
-        self.segments: deque = deque()
-        self.gyro_latest = -1
-        self.star_latest = -1
-        self.marker_ns = -1
-        self.marker_end_ns = -1
-        self.segment_key: tuple[int, int] | None = None
+        self.inputs = StampOrderedInputs(self.timing, self.replay, self.use_markers)
         self.done_gyro_ns = 0
-        self.drain_ns: int | None = None    # 'finish': everything up to here, no waiting
         self.received = 0
         self.reported = -1
         self.input_total: int | None = None  # replay: what the player says it sent
@@ -276,19 +265,17 @@ class CalibratorNode(SimNode):
     # --- inputs -----------------------------------------------------------------------
     def on_imu(self, data: bytes) -> None:
         t, w = self._read_imu(data)
-        self.gyro_latest = t
         self.received += 1
         if self.gyro_blocks:
-            self.gyro.append((t, w))  # made an array with its block
+            self.inputs.add_gyro(t, w)  # made an array with its block
             self.deferred = True
             return
-        self.gyro.append((t, np.array(w)))
+        self.inputs.add_gyro(t, np.array(w))
         self.process()
 
     def on_star(self, data: bytes) -> None:
         t, q = self._read_star(data)
-        self.star.append((t, np.array(q)))
-        self.star_latest = t
+        self.inputs.add_star(t, np.array(q))
         self.received += 1
         if self.gyro_blocks:
             self.deferred = True
@@ -296,14 +283,10 @@ class CalibratorNode(SimNode):
         self.process()
 
     def on_phase(self, msg: ManeuverPhase) -> None:
-        key = (msg.phase_index, msg.segment_index)
-        if key != self.segment_key:
-            self.segment_key = key
-            a = msg.axis_body
-            self.segments.append((int(round(msg.t_start * 1e9)), msg.segment,
-                                  np.array((a.x, a.y, a.z)), msg.t_end))
-        self.marker_ns = from_msg(msg.header.stamp)
-        self.marker_end_ns = max(self.marker_ns, int(round(msg.t_end * 1e9)))
+        a = msg.axis_body
+        self.inputs.add_marker(from_msg(msg.header.stamp), (msg.phase_index, msg.segment_index),
+                               int(round(msg.t_start * 1e9)), msg.segment,
+                               np.array((a.x, a.y, a.z)), msg.t_end)
         self.received += 1
         if self.gyro_blocks:
             self.deferred = True
@@ -341,25 +324,7 @@ class CalibratorNode(SimNode):
             self.checkpoints.sort()
             self.fire_checkpoints()
 
-    # --- ordering -----------------------------------------------------------------------
-    def _ready(self, t: int, kind: int) -> bool:
-        """Whether every earlier sample of every stream has arrived (see module doc)."""
-        if self.drain_ns is not None and t <= self.drain_ns:
-            return True
-        marked = not self.use_markers or (
-            t <= self.marker_end_ns if kind == GYRO
-            else t < self.marker_end_ns or self.marker_ns >= t)
-        if kind == GYRO:
-            if self.replay:  # any rate: wait for a later attitude sample
-                return self.star_latest >= t and marked
-            return self.star_latest >= self.timing.last_st_stamp(t - 1) and marked
-        if kind == SEGMENT:  # after the gyro samples up to t, before the attitudes at t
-            if self.replay:
-                return self.gyro_latest >= t and self.star_latest >= t
-            return (self.gyro_latest >= t - t % self.timing.step_ns
-                    and self.star_latest >= self.timing.last_st_stamp(t - 1))
-        return self.gyro_latest >= t and marked
-
+    # --- ordering (calibrator_inputs) ---------------------------------------------------
     def process(self) -> None:
         """Handle every queued sample that may go now, then any command waiting on it."""
         if not self._drain_ready():
@@ -377,7 +342,7 @@ class CalibratorNode(SimNode):
         message still lies beyond the window (a sample here waits for one past a gap longer
         than the window), sends one more window. One answer per count received: a 'held'
         overtaken by messages sent after it needs none."""
-        if self.drain_ns is not None:
+        if self.inputs.drain_ns is not None:
             return  # finishing: the player has sent everything
         if self.received >= self.player_held > self.answered_held:
             self.answered_held = self.player_held
@@ -389,7 +354,7 @@ class CalibratorNode(SimNode):
         """Replay, a fallback to _answer_held: no progress for STALL_TICKS ticks of this
         timer while samples wait and more have arrived since the last report; say that
         everything received is held, so that the player sends more."""
-        if self.drain_ns is not None:
+        if self.inputs.drain_ns is not None:
             return
         if self.done_gyro_ns != self._tick_done:
             self._tick_done = self.done_gyro_ns
@@ -397,58 +362,34 @@ class CalibratorNode(SimNode):
             return
         self._still_ticks += 1
         if (self._still_ticks >= STALL_TICKS and self.received != self.reported
-                and (self.gyro or self.star or self.segments)):
+                and self.inputs.pending()):
             self.reported = self.received
             self.send_status('waiting', 0, self.done_gyro_ns, self.received)
 
     def _drain_ready(self) -> bool:
         """Handle queued samples in stamp order while they may go; False when the spin
         budget (replay blocks) ran out first."""
+        inputs = self.inputs
         budget = SPIN_BUDGET if self.gyro_blocks else -1
         while True:
-            heads = []
-            if self.gyro:
-                heads.append((self.gyro[0][0], GYRO))
-            if self.segments:
-                heads.append((self.segments[0][0], SEGMENT))
-            if self.star:
-                heads.append((self.star[0][0], STAR))
-            if not heads:
+            head = inputs.next_ready()
+            if head is None:
                 return True
-            t, kind = min(heads)
-            if not self._ready(t, kind):
-                return True
+            kind = head[1]
             if kind == GYRO:
-                n = min(self._ready_gyro_run(heads), budget) if self.gyro_blocks else 0
+                n = min(inputs.ready_gyro_run(), budget) if self.gyro_blocks else 0
                 if budget == 0:
                     return False
                 budget -= max(n, 1) if budget > 0 else 0
                 if n >= MIN_BLOCK:
                     self._gyro_block(n)
                 else:
-                    t, w = self.gyro.popleft()
+                    t, w = inputs.gyro.popleft()
                     self.handle_gyro(t, w if n == 0 else np.array(w))
             elif kind == SEGMENT:
-                self.handle_segment(*self.segments.popleft())
+                self.handle_segment(*inputs.segments.popleft())
             else:
-                self.handle_star(*self.star.popleft())
-
-    def _ready_gyro_run(self, heads: list[tuple[int, int]]) -> int:
-        """Replay: how many queued gyro samples may go now, before the next segment or
-        star-tracker sample (a gyro sample goes first at equal stamps)."""
-        limit = min(self.star_latest, self.marker_end_ns) if self.use_markers \
-            else self.star_latest
-        if self.drain_ns is not None:
-            limit = max(limit, self.drain_ns)
-        for t, kind in heads:
-            if kind != GYRO:
-                limit = min(limit, t)
-        n = 0
-        for t, _ in self.gyro:
-            if t > limit:
-                break
-            n += 1
-        return n
+                self.handle_star(*inputs.star.popleft())
 
     def _gyro_block(self, n: int) -> None:
         """The first n queued gyro samples (ready, before any other event), as handle_gyro
@@ -461,7 +402,7 @@ class CalibratorNode(SimNode):
         warning. A channel excluded meanwhile needs the reference rate after the update
         at the run's first row, which that row then takes alone.
         """
-        gyro = self.gyro
+        gyro = self.inputs.gyro
         items = list(islice(gyro, n))
         ts = np.fromiter((it[0] for it in items), np.int64, n)
         ys = np.array([it[1] for it in items], dtype=float)
@@ -619,8 +560,9 @@ class CalibratorNode(SimNode):
         """Every sample up to t has arrived (replay: all the player sent)."""
         if self.replay:
             return self.input_total is not None and self.received >= self.input_total
-        return (self.gyro_latest >= t - t % self.timing.step_ns
-                and self.star_latest >= self.timing.last_st_stamp(t))
+        inputs = self.inputs
+        return (inputs.gyro_latest >= t - t % self.timing.step_ns
+                and inputs.star_latest >= self.timing.last_st_stamp(t))
 
     def fire_checkpoints(self) -> None:
         while self.checkpoints:
@@ -629,7 +571,7 @@ class CalibratorNode(SimNode):
                 if not self._input_complete(t):
                     return
                 self.checkpoints.pop(0)
-                self.drain_ns = max(t, self.gyro_latest, self.star_latest)
+                self.inputs.drain_to(t)
                 while not self._drain_ready():
                     pass  # everything, whatever the spin budget
                 if self.detector is not None:
