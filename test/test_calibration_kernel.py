@@ -126,6 +126,33 @@ def test_refresh_equals_the_numpy_form(seed):
 
 
 @pytest.mark.skipif(kernel is None, reason='kernel not built')
+@pytest.mark.parametrize('seed', [1, 2, 3])
+def test_fix_equals_the_numpy_form_of_the_whole_update(seed, monkeypatch):
+    """kernel.fix (the residual, the update, the reset and the refresh in one call)
+    against _update in numpy on the same filter: every quantity it writes."""
+    cal, rng = _filter_midway(seed)
+    cal._propagate()
+    cal._span, cal._acc_r, cal._acc_w = 0.0, [], []
+    cal._wa = (cal._wb[0] - 100_000_000, rng.normal(0.0, 0.02, 3).tolist())  # a lag rate
+    ref = copy.deepcopy(cal)
+    # the attitude the star tracker shows: the filter's own, off by some 10 arcsec
+    q = np.array(ref._q0) + np.r_[rng.normal(0.0, 3e-5, 3), 0.0]
+    q = (q / np.linalg.norm(q)).tolist()
+    before = cal.updates
+    p_before = cal._p.copy()
+    cal._update(q)
+    monkeypatch.setattr(kernel_module, 'compiled', None)
+    ref._update(q)
+    for name in ('_P', '_p', '_gm', '_q0', '_gi', '_b', '_wfull', '_noise'):
+        assert _close(getattr(ref, name), getattr(cal, name), TIGHT), name
+    assert _close(ref._a, cal._a, TIGHT) and ref._asym_on == cal._asym_on
+    assert _close(ref._innovations, cal._innovations, TIGHT)
+    assert _close(ref._predicted_sum, cal._predicted_sum, TIGHT)
+    assert ref.updates == cal.updates == before + 1
+    assert not np.array_equal(cal._p, p_before)  # the fix moved the state
+
+
+@pytest.mark.skipif(kernel is None, reason='kernel not built')
 @pytest.mark.parametrize('options, exclude_at_s', [({}, None), (NEW_STATES, 90.0)],
                          ids=['plain', 'effects-excluded'])
 def test_a_whole_run_equals_the_numpy_run(options, exclude_at_s, monkeypatch):

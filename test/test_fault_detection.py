@@ -246,6 +246,39 @@ def test_copy_continues_like_the_original_and_leaves_it_alone(clean_calls, name)
     assert same(after, pickled.estimate()) and same(after, same_data.estimate())
 
 
+@pytest.mark.parametrize('faults', [
+    [(2, 582.5, 590.0)],             # an onset after the newest restore point
+    [(0, 555.0, 590.0)],             # 35 s back: a restore point without a copy of its own
+    [(1, 500.0, 590.0)],             # older than the oldest restore point: from that on
+    [(0, 555.0, 590.0), (2, 605.0, 640.0)],  # a second withdrawal after the first
+])
+def test_copies_at_every_sixth_restore_point_give_what_a_copy_at_each_gives(clean, faults):
+    """The guard copies the estimators at every sixth restore point and replays the calls
+    to the others: the same estimates, and the same restore points, as with a copy at
+    each (copy_every=1, the reference), for onsets that need no replay, a replay from an
+    older copy, the clamp to the oldest restore point, and a second withdrawal."""
+    seq = calls(clean)
+    guards = []
+    for copy_every in (1, 6):
+        guard = EstimatorGuard(estimators(), copy_every=copy_every)
+        pending = [(ch, round(t0 * 1e9), round(found * 1e9)) for ch, t0, found in faults]
+        for t, method, args in seq:
+            while pending and t >= pending[0][2]:
+                ch, onset, _ = pending.pop(0)
+                guard.exclude(ch, onset)
+            guard.call(t, method, *args)
+        guards.append(guard)
+    ref, sparse = guards
+    assert ref.rollbacks == sparse.rollbacks == len(faults)
+    assert ref.excluded == sparse.excluded
+    assert list(ref._snaps) == list(sparse._snaps)
+    assert len(sparse._copies) < len(ref._copies)
+    for name in ref.estimators:
+        assert same(ref[name].estimate(), sparse[name].estimate())
+    # and a withdrawal that replays changes the estimates (the comparison can fail)
+    assert not same(ref['lsq'].estimate(), feed_guarded(seq)['lsq'].estimate())
+
+
 def test_late_withdrawal_equals_excluding_from_the_onset(clean):
     """Found 25 s late, the fault's data are withdrawn exactly: the same estimates as if
     the channel had been excluded at the onset."""

@@ -29,9 +29,9 @@ it decided and the earliest time the fault can have begun (its onset bound):
 Readings are rad/s along each FOG's axis, attitudes (x, y, z, w) body in ECI, times ns.
 
 EstimatorGuard sits in front of the calibration estimators: it records the calls made on
-them and keeps copies every snapshot_s over the last history_s, so that a fault found
-late can be withdrawn: exclude(channel, onset) goes back to the latest copy at or
-before the onset, tells the estimators to stop using the channel at the onset and
+them and keeps restore points every snapshot_s over the last history_s, so that a fault
+found late can be withdrawn: exclude(channel, onset) goes back to the latest restore point
+at or before the onset, tells the estimators to stop using the channel at the onset and
 replays the recorded calls from there. Without a fault it changes nothing.
 """
 
@@ -407,27 +407,37 @@ class EstimatorGuard:
 
     estimators: name -> object; call(t_ns, method, *args) calls that method on each
     estimator that has it (add_gyro, add_star_tracker, add_segment, open_segment,
-    exclude_channel), in stamp order. Copies are taken at the first call at or after each
-    multiple of snapshot_s; those older than history_s (except the newest of them) and the
-    calls before the oldest copy are dropped. exclude(channel, onset_ns) is described in the
-    module doc; an onset older than the oldest copy excludes the channel from that copy on.
+    exclude_channel), in stamp order. A restore point is marked at the first call at or
+    after each multiple of snapshot_s; those older than history_s (except the newest of
+    them) are dropped. exclude(channel, onset_ns) is described in the module doc; an onset
+    older than the oldest restore point excludes the channel from that point on.
+
+    Only every copy_every-th restore point (in time: copy_every x snapshot_s apart) holds
+    copies of the estimators; going back to another one restores the copy before it and
+    replays the recorded calls up to it, which gives the same state (the estimators are
+    deterministic). The calls are kept from the copy before the oldest restore point on.
+    So the results are those of a copy at every restore point, at a fraction of the
+    copies' cost.
 
     A block call (a method of BLOCK_CALLS, e.g. add_gyros(t_ns (N,), rows (N, ...), ...))
     is made at its first stamp and stands for its rows' calls in turn. A block that reaches
-    the next copy's stamp is split there, and exclude splits one at the onset, so copies
-    and the channel's exclusion fall at the same rows as with calls one by one.
+    the next restore point's stamp is split there, and exclude splits one at the onset, so
+    restore points and the channel's exclusion fall at the same rows as with calls one by
+    one.
     """
 
     BLOCK_CALLS = frozenset({'add_gyros'})
 
     def __init__(self, estimators: dict[str, Any], history_s: float = 60.0,
-                 snapshot_s: float = 10.0):
+                 snapshot_s: float = 10.0, copy_every: int = 6):
         self.estimators = dict(estimators)
         self.history_ns = int(round(history_s * 1e9))
         self.snapshot_ns = max(1, int(round(snapshot_s * 1e9)))
+        self.copy_ns = max(1, int(copy_every)) * self.snapshot_ns
         self._calls: list[tuple[int, str, tuple]] = []
         self._base = 0  # absolute index of _calls[0]
-        self._snaps: deque[tuple[int, int, dict[str, Any]]] = deque()  # (t, index, copies)
+        self._snaps: deque[tuple[int, int]] = deque()  # restore points (t, call index)
+        self._copies: deque[tuple[int, int, dict[str, Any]]] = deque()  # (t, index, copies)
         self._next_ns: int | None = None
         self.excluded: dict[int, int] = {}  # channel -> onset used
         self.rollbacks = 0
@@ -449,7 +459,7 @@ class EstimatorGuard:
         if self._next_ns is None or t >= self._next_ns:
             self._snapshot(t)
         if method in self.BLOCK_CALLS and args[0][-1] >= self._next_ns:
-            # Rows past the next copy's stamp: the copy is taken where the row calls would.
+            # Rows past the next restore point: it is marked where the row calls would.
             first, rest = self._split((t, method, args), self._next_ns)
             self.call(first[0], method, *first[2])
             self.call(rest[0], method, *rest[2])
@@ -459,14 +469,36 @@ class EstimatorGuard:
             fn(*args)
 
     def _snapshot(self, t: int) -> None:
-        self._snaps.append((t, self._base + len(self._calls), copy.deepcopy(self.estimators)))
+        index = self._base + len(self._calls)
+        self._snaps.append((t, index))
+        if not self._copies or t - self._copies[-1][0] >= self.copy_ns:
+            self._copies.append((t, index, copy.deepcopy(self.estimators)))
         self._next_ns = (t // self.snapshot_ns + 1) * self.snapshot_ns
         while len(self._snaps) >= 2 and self._snaps[1][0] <= t - self.history_ns:
             self._snaps.popleft()
-        drop = self._snaps[0][1] - self._base
+        oldest = self._snaps[0][1]
+        while len(self._copies) >= 2 and self._copies[1][1] <= oldest:
+            self._copies.popleft()
+        drop = self._copies[0][1] - self._base
         if drop > 0:
             del self._calls[:drop]
             self._base += drop
+
+    def _restore(self, index: int) -> int:
+        """The estimators as they were at the call index of a restore point: the newest
+        copy at or before it, then the recorded calls from there; returns that copy's
+        position in _copies."""
+        k = 0
+        for j, c in enumerate(self._copies):
+            if c[1] <= index:
+                k = j
+        _, at, copies = self._copies[k]
+        self.estimators = copy.deepcopy(copies)
+        self._methods = {}
+        for _, method, args in self._calls[at - self._base:index - self._base]:
+            for fn in self._bound(method):
+                fn(*args)
+        return k
 
     def _split(self, call: tuple[int, str, tuple], onset: int) -> list[tuple[int, str, tuple]]:
         """A block call with rows before and at or after onset as two calls (else itself)."""
@@ -494,13 +526,14 @@ class EstimatorGuard:
         for j, snap in enumerate(self._snaps):
             if snap[0] <= onset:
                 i = j
-        t_snap, index, copies = self._snaps[i]
+        t_snap, index = self._snaps[i]
+        kept = self._restore(index)
         calls = self._calls[index - self._base:]
         while len(self._snaps) > i + 1:
             self._snaps.pop()
+        while len(self._copies) > kept + 1:
+            self._copies.pop()
         del self._calls[index - self._base:]
-        self.estimators = copy.deepcopy(copies)
-        self._methods = {}
         self._next_ns = (t_snap // self.snapshot_ns + 1) * self.snapshot_ns
         onset = max(onset, t_snap)
         calls = [part for c in calls for part in self._split(c, onset)]

@@ -236,6 +236,9 @@ PyDoc_STRVAR(update_doc,
 "Returns the innovation in that frame on the rate-free noise law and the predicted\n"
 "attitude variance there (formula (11) statistics), 3 floats each.");
 
+static void do_update(double *P, const double *w, const double *z, const double *R,
+                      double grow2, const double *F, double *dx, double *innov, double *pred);
+
 static PyObject *update(PyObject *self, PyObject *args)
 {
     PyObject *o_p, *o_w, *o_z, *o_r, *o_f, *o_dx;
@@ -252,9 +255,19 @@ static PyObject *update(PyObject *self, PyObject *args)
     int got = get_all(arrays, 4, b);
     if (got < 4)
         goto done;
-    double *P = b[0].buf, *dx = b[3].buf;
-    const double *R = b[1].buf, *F = b[2].buf;
+    double innov[3], pred[3];
+    do_update(b[0].buf, w, z, b[1].buf, grow2, b[2].buf, b[3].buf, innov, pred);
+    result = Py_BuildValue("(ddd)(ddd)", innov[0], innov[1], innov[2],
+                           pred[0], pred[1], pred[2]);
+done:
+    release_all(b, got);
+    return result;
+}
 
+/* The arithmetic of update: P, dx in place; innov, pred (3 each) out. */
+static void do_update(double *P, const double *w, const double *z, const double *R,
+                      double grow2, const double *F, double *dx, double *innov, double *pred)
+{
     double ph[NX][3], hph[9], s[9], si[9], k[NX][3];
     for (int i = 0; i < NX; i++)
         for (int c = 0; c < 3; c++)
@@ -281,7 +294,7 @@ static PyObject *update(PyObject *self, PyObject *args)
             double v = 0.5 * (P[i * NX + j] + P[j * NX + i]);
             P[i * NX + j] = P[j * NX + i] = v;
         }
-    double root = sqrt(grow2), innov[3], pred[3];
+    double root = sqrt(grow2);
     for (int i = 0; i < 3; i++) {
         innov[i] = (F[3 * i] * z[0] + F[3 * i + 1] * z[1] + F[3 * i + 2] * z[2]) / root;
         double acc = 0.0;
@@ -291,11 +304,6 @@ static PyObject *update(PyObject *self, PyObject *args)
         }
         pred[i] = acc / grow2;
     }
-    result = Py_BuildValue("(ddd)(ddd)", innov[0], innov[1], innov[2],
-                           pred[0], pred[1], pred[2]);
-done:
-    release_all(b, got);
-    return result;
 }
 
 PyDoc_STRVAR(refresh_doc,
@@ -304,6 +312,10 @@ PyDoc_STRVAR(refresh_doc,
 "G = g0 + lin p[:12] (3, 3), the transition partials written into wfull (21, 16) (the\n"
 "blocks -G^-1 M_m and the asymmetric factors' -G^-1[:, i]) and noise (3, 3) <-\n"
 "G^-1 diag(arw2) G^-T, rad^2/s. p (16,), g0 (9,), lin (9, 12), mrow (4, 12), arw2 (3,).");
+
+static void do_refresh(const double *p, const double *g0, const double *lin,
+                       const double *mrow, const double *arw2, double *W, double *N,
+                       double *gi);
 
 static PyObject *refresh(PyObject *self, PyObject *args)
 {
@@ -318,10 +330,21 @@ static PyObject *refresh(PyObject *self, PyObject *args)
     int got = get_all(arrays, 7, b);
     if (got < 7)
         goto done;
-    const double *p = b[0].buf, *g0 = b[1].buf, *lin = b[2].buf, *mrow = b[3].buf;
-    const double *arw2 = b[4].buf;
-    double *W = b[5].buf, *N = b[6].buf;
-    double g[9], gi[9];
+    double gi[9];
+    do_refresh(b[0].buf, b[1].buf, b[2].buf, b[3].buf, b[4].buf, b[5].buf, b[6].buf, gi);
+    result = Py_BuildValue("(ddddddddd)", gi[0], gi[1], gi[2], gi[3], gi[4], gi[5],
+                           gi[6], gi[7], gi[8]);
+done:
+    release_all(b, got);
+    return result;
+}
+
+/* The arithmetic of refresh: W, N in place; G^-1 (9) out. */
+static void do_refresh(const double *p, const double *g0, const double *lin,
+                       const double *mrow, const double *arw2, double *W, double *N,
+                       double *gi)
+{
+    double g[9];
     for (int r = 0; r < 9; r++) {
         double s = 0.0;
         for (int c = 0; c < 12; c++)
@@ -340,8 +363,104 @@ static PyObject *refresh(PyObject *self, PyObject *args)
         for (int s = 0; s < 3; s++)
             N[3 * r + s] = gi[3 * r] * arw2[0] * gi[3 * s] + gi[3 * r + 1] * arw2[1] * gi[3 * s + 1]
                            + gi[3 * r + 2] * arw2[2] * gi[3 * s + 2];
-    result = Py_BuildValue("(ddddddddd)", gi[0], gi[1], gi[2], gi[3], gi[4], gi[5],
-                           gi[6], gi[7], gi[8]);
+}
+
+/* Quaternions (x, y, z, w) as common/quaternion.py computes them (the same operations in
+ * the same order, so the same doubles). */
+static void q_exp(double rx, double ry, double rz, double *q)
+{
+    double h2 = 0.25 * (rx * rx + ry * ry + rz * rz);
+    if (h2 == 0.0) {
+        q[0] = q[1] = q[2] = 0.0;
+        q[3] = 1.0;
+        return;
+    }
+    double h = sqrt(h2), s = 0.5 * sin(h) / h;
+    q[0] = s * rx; q[1] = s * ry; q[2] = s * rz; q[3] = cos(h);
+}
+
+static void q_mul(const double *a, const double *b, double *out)
+{
+    double ax = a[0], ay = a[1], az = a[2], aw = a[3];
+    double bx = b[0], by = b[1], bz = b[2], bw = b[3];
+    out[0] = aw * bx + ax * bw + ay * bz - az * by;
+    out[1] = aw * by - ax * bz + ay * bw + az * bx;
+    out[2] = aw * bz + ax * by - ay * bx + az * bw;
+    out[3] = aw * bw - ax * bx - ay * by - az * bz;
+}
+
+static void q_log(const double *q, double *r)
+{
+    double x = q[0], y = q[1], z = q[2], w = q[3];
+    if (w < 0.0) {
+        x = -x; y = -y; z = -z; w = -w;
+    }
+    double s = sqrt(x * x + y * y + z * z);
+    double f = s > 1e-300 ? 2.0 * atan2(s, w) / s : 2.0 / w;
+    r[0] = f * x; r[1] = f * y; r[2] = f * z;
+}
+
+PyDoc_STRVAR(fix_doc,
+"fix(P, p, gm, q0, q, w, inv_wc2, r_st, f, dx, g0, lin, mrow, arw2, wfull, noise)\n"
+"    -> (q0, innovation, predicted, G^-1, b)\n\n"
+"LsqCalibrator._update after its covariance step, with no channel excluded, in one call:\n"
+"the residual z = rotvec((q0 (x) exp(-w tau))^-1 (x) q) with tau = p[12], grow2 =\n"
+"1 + |w|^2 inv_wc2, update (P, dx in place), the reset (q0 (x) exp(dx[:3]) normalised,\n"
+"p += dx[3:19], gm += dx[19:22], in place), then refresh (wfull, noise in place).\n"
+"q0, q (4,): (x, y, z, w) as sequences; w (3,) rad/s. Returns the new q0 (4 floats), the\n"
+"innovation and predicted variance of update, G^-1 (9 floats) and the bias in use\n"
+"p[3:6] + gm (3 floats).");
+
+static PyObject *fix(PyObject *self, PyObject *args)
+{
+    PyObject *o_P, *o_p, *o_gm, *o_q0, *o_q, *o_w, *o_r, *o_f, *o_dx, *o_g0, *o_lin, *o_m;
+    PyObject *o_a, *o_wf, *o_n;
+    double inv_wc2;
+    if (!PyArg_ParseTuple(args, "OOOOOOdOOOOOOOOO", &o_P, &o_p, &o_gm, &o_q0, &o_q, &o_w,
+                          &inv_wc2, &o_r, &o_f, &o_dx, &o_g0, &o_lin, &o_m, &o_a, &o_wf,
+                          &o_n))
+        return NULL;
+    double q0[4], q[4], w[3];
+    if (seq_doubles(o_q0, q0, 4, "q0") < 0 || seq_doubles(o_q, q, 4, "q") < 0
+            || seq_doubles(o_w, w, 3, "w") < 0)
+        return NULL;
+    const Arg arrays[12] = {
+        {o_P, NX * NX, 1, "P"}, {o_p, 16, 1, "p"}, {o_gm, 3, 1, "gm"}, {o_r, 9, 0, "r_st"},
+        {o_f, 9, 0, "f"}, {o_dx, NX, 1, "dx"}, {o_g0, 9, 0, "g0"}, {o_lin, 9 * 12, 0, "lin"},
+        {o_m, 4 * 12, 0, "mrow"}, {o_a, 3, 0, "arw2"}, {o_wf, 21 * NW, 1, "wfull"},
+        {o_n, 9, 1, "noise"}};
+    Py_buffer b[12];
+    PyObject *result = NULL;
+    int got = get_all(arrays, 12, b);
+    if (got < 12)
+        goto done;
+    double *P = b[0].buf, *p = b[1].buf, *gm = b[2].buf, *dx = b[5].buf;
+    /* the attitude the sample shows, tau before the state time: q0 (x) exp(-w tau) */
+    double tau = p[12], e[4], c[4], pred_inv[4], d[4], z[3];
+    q_exp(w[0] * tau, w[1] * tau, w[2] * tau, e);
+    c[0] = -q0[0]; c[1] = -q0[1]; c[2] = -q0[2]; c[3] = q0[3];
+    q_mul(e, c, pred_inv);
+    q_mul(pred_inv, q, d);
+    q_log(d, z);
+    double grow2 = 1.0 + (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * inv_wc2;
+    double innov[3], pred[3];
+    do_update(P, w, z, b[3].buf, grow2, b[4].buf, dx, innov, pred);
+    double r[4], n[4];
+    q_exp(dx[0], dx[1], dx[2], e);
+    q_mul(q0, e, r);
+    double norm = 1.0 / sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3]);
+    for (int i = 0; i < 4; i++)
+        n[i] = r[i] * norm;
+    for (int i = 0; i < 16; i++)
+        p[i] += dx[3 + i];
+    for (int i = 0; i < 3; i++)
+        gm[i] += dx[XG + i];
+    double gi[9];
+    do_refresh(p, b[6].buf, b[7].buf, b[8].buf, b[9].buf, b[10].buf, b[11].buf, gi);
+    result = Py_BuildValue("(dddd)(ddd)(ddd)(ddddddddd)(ddd)", n[0], n[1], n[2], n[3],
+                           innov[0], innov[1], innov[2], pred[0], pred[1], pred[2],
+                           gi[0], gi[1], gi[2], gi[3], gi[4], gi[5], gi[6], gi[7], gi[8],
+                           p[3] + gm[0], p[4] + gm[1], p[5] + gm[2]);
 done:
     release_all(b, got);
     return result;
@@ -410,6 +529,7 @@ static PyMethodDef methods[] = {
     {"propagate", propagate, METH_VARARGS, propagate_doc},
     {"update", update, METH_VARARGS, update_doc},
     {"refresh", refresh, METH_VARARGS, refresh_doc},
+    {"fix", fix, METH_VARARGS, fix_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -245,13 +245,19 @@ class LsqCalibrator:
         p = self._p
         compiled = kernel.compiled
         if compiled is not None and not self.excluded:
-            self._gi = list(compiled.refresh(p, self._g0, self._lin, self._mrow, self._arw2,
-                                             self._wfull, self._noise))
-            self._b = (p[_B] + self._gm).tolist()
-            self._a = a = p[_A].tolist()
-            self._asym_on = any(v != 0.0 for v in a)
+            self._use_model(compiled.refresh(p, self._g0, self._lin, self._mrow, self._arw2,
+                                             self._wfull, self._noise),
+                            (p[_B] + self._gm).tolist())
             return
         self._refresh_numpy()
+
+    def _use_model(self, gi: tuple, b: list) -> None:
+        """G^-1 (9 floats, row-major) and the bias b + g in use (3 floats), with the
+        asymmetric factors of p (the kernel's refresh, no channel excluded)."""
+        self._gi = list(gi)
+        self._b = list(b)
+        self._a = a = self._p[_A].tolist()
+        self._asym_on = any(v != 0.0 for v in a)
 
     def _refresh_numpy(self) -> None:
         """_refresh in numpy (any channels excluded; the kernel's reference)."""
@@ -434,35 +440,49 @@ class LsqCalibrator:
         self._propagate()
         tau = float(self._p[_TAU])
         w = self._lag_rate(tau)
-        # the attitude the sample shows, tau before the state time: q (x) exp(-w tau)
-        pred_inv = qmul(qexp(w[0] * tau, w[1] * tau, w[2] * tau), qconj(self._q0))
-        z = qlog(qmul(pred_inv, q))
-        grow2 = 1.0 + (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * self._inv_wc2
         compiled = kernel.compiled
-        if compiled is not None:
-            innovation, predicted = compiled.update(self._P, w, z, self._r_st, grow2,
-                                                    self._st_frame, self._dx)
-            dx = self._dx
+        fused = compiled is not None and not self.excluded
+        if fused:  # all of the below but _ref in one call, with the refresh (kernel.fix)
+            q0, innovation, predicted, gi, b = compiled.fix(
+                self._P, self._p, self._gm, self._q0, q, w, self._inv_wc2, self._r_st,
+                self._st_frame, self._dx, self._g0, self._lin, self._mrow, self._arw2,
+                self._wfull, self._noise)
+            self._q0 = list(q0)
+            self._use_model(gi, b)
         else:
-            innovation, predicted, dx = self._update_numpy(w, z, grow2)
-        # formula (11) statistics on the noise scaled back to the rate-free law (R0)
-        self._innovations.append(innovation)
-        self._predicted_sum += predicted  # diag(F HPH^T F^T)
-        self._predicted_n += 1
-        if len(self._innovations) >= INNOVATION_BATCH:
-            self._innovation_moments.update_many(np.array(self._innovations))
-            self._innovations = []
-        x, y, zq, w = qmul(self._q0, qexp(*dx[:3].tolist()))
-        n = 1.0 / math.sqrt(x * x + y * y + zq * zq + w * w)
-        self._q0 = [x * n, y * n, zq * n, w * n]
-        self._p += dx[3:19]
-        self._gm += dx[_XG]
+            # the attitude the sample shows, tau before the state time: q (x) exp(-w tau)
+            pred_inv = qmul(qexp(w[0] * tau, w[1] * tau, w[2] * tau), qconj(self._q0))
+            z = qlog(qmul(pred_inv, q))
+            grow2 = 1.0 + (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) * self._inv_wc2
+            if compiled is not None:
+                innovation, predicted = compiled.update(self._P, w, z, self._r_st, grow2,
+                                                        self._st_frame, self._dx)
+                dx = self._dx
+            else:
+                innovation, predicted, dx = self._update_numpy(w, z, grow2)
+            x, y, zq, w = qmul(self._q0, qexp(*dx[:3].tolist()))
+            n = 1.0 / math.sqrt(x * x + y * y + zq * zq + w * w)
+            self._q0 = [x * n, y * n, zq * n, w * n]
+            self._p += dx[3:19]
+            self._gm += dx[_XG]
+        self._statistics(innovation, predicted)
         self._ref.add(self._t_ns, q)
         if self._t_update is not None:
             self._ref_tau = min(max((self._t_ns - self._t_update) * 1e-9, 1e-3), 1.0)
         self._t_update = self._t_ns
-        self._refresh()
+        if not fused:
+            self._refresh()  # an excluded channel's noise needs _ref (see _refresh_numpy)
         self.updates += 1
+
+    def _statistics(self, innovation: tuple, predicted: tuple) -> None:
+        """Formula (11) statistics of one update, on the noise scaled back to the rate-free
+        law (R0): the innovation and diag(F HPH^T F^T)."""
+        self._innovations.append(innovation)
+        self._predicted_sum += predicted
+        self._predicted_n += 1
+        if len(self._innovations) >= INNOVATION_BATCH:
+            self._innovation_moments.update_many(np.array(self._innovations))
+            self._innovations = []
 
     def _update_numpy(self, w: list, z: list, grow2: float) -> tuple:
         """The update of P in numpy (the kernel's reference): (the innovation in the star
