@@ -126,6 +126,36 @@ def test_refresh_equals_the_numpy_form(seed):
 
 
 @pytest.mark.skipif(kernel is None, reason='kernel not built')
+@pytest.mark.parametrize('seed, asymmetric', [(1, True), (2, True), (3, False)])
+def test_step_equals_the_python_form_exactly(seed, asymmetric, monkeypatch):
+    """kernel.step does _step's scalar arithmetic in the same order: after twenty steps
+    of random readings and spans, the same doubles as the Python form."""
+    cal, rng = _filter_midway(seed)
+    if not asymmetric:
+        cal._p[13:16] = 0.0
+        cal._refresh()
+    assert cal._asym_on == asymmetric
+    ref = copy.deepcopy(cal)
+    steps = [(rng.normal(0.0, 0.02, 3).tolist(), float(rng.uniform(0.01, 0.2)))
+             for _ in range(20)]
+    t = 10**12
+    for y, span in steps:
+        t += round(span * 1e9)
+        cal._step(y, span, t)
+    monkeypatch.setattr(kernel_module, 'compiled', None)
+    t = 10**12
+    for y, span in steps:
+        t += round(span * 1e9)
+        ref._step(y, span, t)
+    assert list(cal._dq) == list(ref._dq)
+    assert list(cal._r_dq) == list(ref._r_dq)
+    assert [list(r) for r in cal._acc_r] == [list(r) for r in ref._acc_r]
+    assert [list(r) for r in cal._acc_w] == [list(r) for r in ref._acc_w]
+    assert cal._wa == ref._wa and cal._wb == ref._wb and cal._span == ref._span
+    assert cal._dq != [0.0, 0.0, 0.0, 1.0]
+
+
+@pytest.mark.skipif(kernel is None, reason='kernel not built')
 @pytest.mark.parametrize('seed', [1, 2, 3])
 def test_fix_equals_the_numpy_form_of_the_whole_update(seed, monkeypatch):
     """kernel.fix (the residual, the update, the reset and the refresh in one call)

@@ -400,6 +400,53 @@ static void q_log(const double *q, double *r)
     r[0] = f * x; r[1] = f * y; r[2] = f * z;
 }
 
+PyDoc_STRVAR(step_doc,
+"step(gi, b, e, a, y, span, dq) -> (w, dq, r, acc_w)\n\n"
+"The arithmetic of LsqCalibrator._step, in its order: the body rate w = G^-1 (y - b),\n"
+"less G^-1 (a |u|) with u = e w (the rate along each FOG's nominal axis) unless a is None,\n"
+"the running rotation dq (x) exp(w span), its matrix R (9 floats, row-major) and the\n"
+"accumulated row (span, w span, |u| span). gi, e: 9 floats (G^-1 and the nominal axes as\n"
+"rows); b, y and a: 3; dq: 4 (x, y, z, w); span: s.");
+
+static PyObject *step(PyObject *self, PyObject *args)
+{
+    PyObject *o_gi, *o_b, *o_e, *o_a, *o_y, *o_dq;
+    double span;
+    if (!PyArg_ParseTuple(args, "OOOOOdO", &o_gi, &o_b, &o_e, &o_a, &o_y, &span, &o_dq))
+        return NULL;
+    double gi[9], b[3], e[9], a[3], y[3], dq[4];
+    int asym = o_a != Py_None;
+    if (seq_doubles(o_gi, gi, 9, "gi") < 0 || seq_doubles(o_b, b, 3, "b") < 0
+            || seq_doubles(o_e, e, 9, "e") < 0 || seq_doubles(o_y, y, 3, "y") < 0
+            || seq_doubles(o_dq, dq, 4, "dq") < 0 || (asym && seq_doubles(o_a, a, 3, "a") < 0))
+        return NULL;
+    double d0 = y[0] - b[0], d1 = y[1] - b[1], d2 = y[2] - b[2];
+    double w0 = gi[0] * d0 + gi[1] * d1 + gi[2] * d2;
+    double w1 = gi[3] * d0 + gi[4] * d1 + gi[5] * d2;
+    double w2 = gi[6] * d0 + gi[7] * d1 + gi[8] * d2;
+    double u0 = fabs(e[0] * w0 + e[1] * w1 + e[2] * w2);
+    double u1 = fabs(e[3] * w0 + e[4] * w1 + e[5] * w2);
+    double u2 = fabs(e[6] * w0 + e[7] * w1 + e[8] * w2);
+    if (asym) {
+        double c0 = a[0] * u0, c1 = a[1] * u1, c2 = a[2] * u2;
+        w0 = w0 - (gi[0] * c0 + gi[1] * c1 + gi[2] * c2);
+        w1 = w1 - (gi[3] * c0 + gi[4] * c1 + gi[5] * c2);
+        w2 = w2 - (gi[6] * c0 + gi[7] * c1 + gi[8] * c2);
+    }
+    double ex[4], q[4];
+    q_exp(w0 * span, w1 * span, w2 * span, ex);
+    q_mul(dq, ex, q);
+    double x = q[0], yq = q[1], z = q[2], w = q[3];
+    double xx = x * x, yy = yq * yq, zz = z * z;
+    double xy = x * yq, xz = x * z, yz = yq * z, xw = x * w, yw = yq * w, zw = z * w;
+    return Py_BuildValue("(ddd)(dddd)(ddddddddd)(ddddddd)", w0, w1, w2, q[0], q[1], q[2], q[3],
+                         1.0 - 2.0 * (yy + zz), 2.0 * (xy - zw), 2.0 * (xz + yw),
+                         2.0 * (xy + zw), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - xw),
+                         2.0 * (xz - yw), 2.0 * (yz + xw), 1.0 - 2.0 * (xx + yy),
+                         span, w0 * span, w1 * span, w2 * span, u0 * span, u1 * span,
+                         u2 * span);
+}
+
 PyDoc_STRVAR(fix_doc,
 "fix(P, p, gm, q0, q, w, inv_wc2, r_st, f, dx, g0, lin, mrow, arw2, wfull, noise)\n"
 "    -> (q0, innovation, predicted, G^-1, b)\n\n"
@@ -530,6 +577,7 @@ static PyMethodDef methods[] = {
     {"update", update, METH_VARARGS, update_doc},
     {"refresh", refresh, METH_VARARGS, refresh_doc},
     {"fix", fix, METH_VARARGS, fix_doc},
+    {"step", step, METH_VARARGS, step_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -372,6 +372,19 @@ class LsqCalibrator:
     def _step(self, y: list, span: float, mid_ns: int) -> None:
         """Propagates the attitude by span s with the reading y (of the sample centred at
         mid_ns) and accumulates the transition."""
+        compiled = kernel.compiled
+        if compiled is not None:  # the same arithmetic in one call (kernel.step)
+            w, self._dq, r, acc = compiled.step(self._gi, self._b, self._e0,
+                                                self._a if self._asym_on else None, y, span,
+                                                self._dq)
+            if mid_ns != self._wb[0]:
+                self._wa = self._wb
+            self._wb = (mid_ns, list(w))
+            self._r_dq = r
+            self._acc_r.append(r)
+            self._acc_w.append(acc)
+            self._span += span
+            return
         gi, b, e = self._gi, self._b, self._e0
         d0, d1, d2 = y[0] - b[0], y[1] - b[1], y[2] - b[2]
         w0 = gi[0] * d0 + gi[1] * d1 + gi[2] * d2
