@@ -1,8 +1,9 @@
 /* The calibrators' work at each star-tracker fix, compiled.
  *
  * The same arithmetic as the numpy forms in lsq.py (LsqCalibrator._propagate_numpy,
- * _update_numpy, _refresh_numpy) on the 22-state covariance and the calibration model,
- * and in paper.py (PaperCalibrator._anchor_numpy) on the reference chain's 3 x 3 terms:
+ * _update_numpy, _refresh_numpy, and the Python of _update and _step around them) on the
+ * 22-state covariance and the calibration model, and in paper.py
+ * (PaperCalibrator._anchor_numpy) on the reference chain's 3 x 3 terms:
  * one call each instead of some sixty numpy calls on small arrays, whose call overhead,
  * not their arithmetic, is what those cost. test/test_calibration_kernel.py checks every
  * function against its numpy form. All arrays are C-contiguous float64.
