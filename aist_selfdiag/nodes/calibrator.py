@@ -560,9 +560,7 @@ class CalibratorNode(SimNode):
         """Every sample up to t has arrived (replay: all the player sent)."""
         if self.replay:
             return self.input_total is not None and self.received >= self.input_total
-        inputs = self.inputs
-        return (inputs.gyro_latest >= t - t % self.timing.step_ns
-                and inputs.star_latest >= self.timing.last_st_stamp(t))
+        return self.inputs.arrived_to(t)
 
     def fire_checkpoints(self) -> None:
         while self.checkpoints:

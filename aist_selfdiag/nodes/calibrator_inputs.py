@@ -67,6 +67,11 @@ class StampOrderedInputs:
     def pending(self) -> bool:
         return bool(self.gyro or self.star or self.segments)
 
+    def arrived_to(self, t: int) -> bool:
+        """Live: every gyro and star-tracker sample of the grid up to t has arrived."""
+        return (self.gyro_latest >= t - t % self.timing.step_ns
+                and self.star_latest >= self.timing.last_st_stamp(t))
+
     # --- order ------------------------------------------------------------------------
     def ready(self, t: int, kind: int) -> bool:
         """Whether every earlier sample of every stream has arrived (see the module doc)."""

@@ -373,18 +373,24 @@ class LsqCalibrator:
         """Propagates the attitude by span s with the reading y (of the sample centred at
         mid_ns) and accumulates the transition."""
         compiled = kernel.compiled
-        if compiled is not None:  # the same arithmetic in one call (kernel.step)
-            w, self._dq, r, acc = compiled.step(self._gi, self._b, self._e0,
-                                                self._a if self._asym_on else None, y, span,
+        a = self._a if self._asym_on else None
+        if compiled is not None:
+            w, self._dq, r, acc = compiled.step(self._gi, self._b, self._e0, a, y, span,
                                                 self._dq)
-            if mid_ns != self._wb[0]:
-                self._wa = self._wb
-            self._wb = (mid_ns, list(w))
-            self._r_dq = r
-            self._acc_r.append(r)
-            self._acc_w.append(acc)
-            self._span += span
-            return
+        else:
+            w, self._dq, r, acc = self._step_python(a, y, span)
+        if mid_ns != self._wb[0]:
+            self._wa = self._wb
+        self._wb = (mid_ns, list(w))
+        self._r_dq = r
+        self._acc_r.append(r)  # summed at the next covariance step (_propagate)
+        self._acc_w.append(acc)
+        self._span += span
+
+    def _step_python(self, a: list | None, y: list, span: float) -> tuple:
+        """The arithmetic of _step (the kernel's step, its reference): the body rate, the
+        running rotation dq (x) exp(w span), its matrix and the accumulated row (span,
+        w span, |u| span)."""
         gi, b, e = self._gi, self._b, self._e0
         d0, d1, d2 = y[0] - b[0], y[1] - b[1], y[2] - b[2]
         w0 = gi[0] * d0 + gi[1] * d1 + gi[2] * d2
@@ -393,21 +399,14 @@ class LsqCalibrator:
         u0 = abs(e[0] * w0 + e[1] * w1 + e[2] * w2)
         u1 = abs(e[3] * w0 + e[4] * w1 + e[5] * w2)
         u2 = abs(e[6] * w0 + e[7] * w1 + e[8] * w2)
-        if self._asym_on:
-            a = self._a
+        if a is not None:
             c0, c1, c2 = a[0] * u0, a[1] * u1, a[2] * u2
             w0 = w0 - (gi[0] * c0 + gi[1] * c1 + gi[2] * c2)
             w1 = w1 - (gi[3] * c0 + gi[4] * c1 + gi[5] * c2)
             w2 = w2 - (gi[6] * c0 + gi[7] * c1 + gi[8] * c2)
-        if mid_ns != self._wb[0]:
-            self._wa = self._wb
-        self._wb = (mid_ns, [w0, w1, w2])
-        self._dq = qmul(self._dq, qexp(w0 * span, w1 * span, w2 * span))
-        self._r_dq = r = qmatrix(self._dq)
-        self._acc_r.append(r)  # summed at the next covariance step (_propagate)
-        self._acc_w.append((span, w0 * span, w1 * span, w2 * span,
-                            u0 * span, u1 * span, u2 * span))
-        self._span += span
+        dq = qmul(self._dq, qexp(w0 * span, w1 * span, w2 * span))
+        return ((w0, w1, w2), dq, qmatrix(dq),
+                (span, w0 * span, w1 * span, w2 * span, u0 * span, u1 * span, u2 * span))
 
     def _propagate(self) -> None:
         """Applies the accumulated transition and noise to P and folds dq into the attitude."""
